@@ -116,6 +116,7 @@ class AppEvent:
     UPSET_DETECTED = 110  # arg: flight.param_guard.Upset bits
     PARAMS_REPAIRED = 111  # arg: 1 repaired, 0 the reference copy is upset too
     MAG_INVALID = 112  # arg: number of invalid samples so far (first of a run of them)
+    GYRO_SUSPECT = 113  # arg: SampleFlags of the sample (GYRO_STUCK also for one stuck axis)
 
 
 for _code, _text in (
@@ -131,7 +132,8 @@ for _code, _text in (
         (AppEvent.GPS_FRESH, "GPS fix again (arg: silence ms)"),
         (AppEvent.UPSET_DETECTED, "memory upset detected (arg: Upset bits)"),
         (AppEvent.PARAMS_REPAIRED, "filter parameters repaired (arg: 1 ok)"),
-        (AppEvent.MAG_INVALID, "magnetometer sample invalid (arg: count)")):
+        (AppEvent.MAG_INVALID, "magnetometer sample invalid (arg: count)"),
+        (AppEvent.GYRO_SUSPECT, "gyro saturated or stuck: attitude re-acquired (arg: flags)")):
     register_text(_code, _text)
 
 
@@ -147,15 +149,28 @@ class AppStatus(IntFlag):
     GPS_STALE = 1 << 17  # no usable fix for longer than gps.stale_after_s
     UPSET = 1 << 18  # the upset guard found an upset in the last frame (see counters)
     REPAIR_FAILED = 1 << 19  # parameter repair impossible: reference copy upset too (latched)
+    GYRO_SUSPECT = 1 << 20  # last gyro sample saturated or an axis stuck (filter re-acquiring)
 
 
 _ST_MAG_INVALID = int(AppStatus.MAG_INVALID)
 _ST_GPS_STALE = int(AppStatus.GPS_STALE)
 _ST_UPSET = int(AppStatus.UPSET)
 _ST_REPAIR_FAILED = int(AppStatus.REPAIR_FAILED)
+_ST_GYRO_SUSPECT = int(AppStatus.GYRO_SUSPECT)
+_GYRO_BAD = int(SampleFlags.GYRO_SATURATED | SampleFlags.GYRO_STUCK)
+_GYRO_STUCK = int(SampleFlags.GYRO_STUCK)
+GYRO_AXIS_STUCK_SAMPLES = 10
+"""One gyro axis repeating the same reading on this many consecutive samples is stuck.
+The driver's monitor only flags the whole triple; a single frozen axis (a dead ADC
+channel) shows as an exactly repeated count on that axis. Real MEMS noise is several
+LSB per sample (paper scenario 0.175 rad/s = ~165 LSB at +-2000 deg/s; ICM-20948
+datasheet 0.015 deg/s/sqrt(Hz) = ~2.5 LSB at +-2000 deg/s, 100 Hz), so a genuine run
+of 10 equal counts has a probability below ~2e-9 per sample and axis."""
 _PARAM_CRC = int(Upset.PARAM_CRC)
 _REINIT = int(MekfStatus.REINIT_PENDING)
 _NO_INVARIANTS = int(MekfStatus.NOT_INITIALIZED | MekfStatus.REINIT_PENDING)
+_NOT_PROPAGATED = int(MekfStatus.IMU_INVALID | MekfStatus.TIME_BACKWARDS | MekfStatus.TIME_JUMP
+                      | MekfStatus.REINIT_PENDING | MekfStatus.NOT_INITIALIZED)
 
 
 class SensorDataLost(RuntimeError):
@@ -325,7 +340,13 @@ class App:
                          "checkpoint_failures": 0, "checkpoints_replaced": 0, "gps_bytes": 0,
                          "time_resyncs": 0, "mag_invalid": 0, "attitude_mag_invalid": 0,
                          "gps_stale_entries": 0, "upsets_detected": 0, "param_repairs": 0,
-                         "upset_reinits": 0}
+                         "upset_reinits": 0, "gyro_suspect": 0, "gyro_suspect_samples": 0,
+                         "imu_gap_reinits": 0}
+        self._gyro_last = [math.nan, math.nan, math.nan]
+        self._gyro_same = [0, 0, 0]
+        self._gyro_suspect = False
+        self._prop_t = math.nan  # filter time of the last propagated IMU sample
+        self._sig_att = np.zeros(3)
         self._fix_rx_t = math.nan
         self._good_fix_rx_t = math.nan  # sensor-clock receive time of the last used fix
         self.gps_stale = False
@@ -557,6 +578,7 @@ class App:
             self.counters["imu_ok"] += 1
             self._missed = 0
             self._imu_fresh = True
+            self._gyro_check(s)
             self.att_meas.push_accel(s.t_s, s.accel_m_s2)
             if s.has_mag and not (s.flags & SampleFlags.MAG_STALE):
                 m = s.mag_nt
@@ -577,6 +599,43 @@ class App:
         self._missed += 1
         if self._missed >= self.cfg["imu"]["max_missed_reads"]:
             raise SensorDataLost(f"no good IMU sample in {self._missed} reads (last {st!r})")
+
+    def _gyro_check(self, s) -> None:
+        """A saturated or stuck gyro makes the propagated attitude unknown: re-acquire it.
+
+        Saturated (the driver's GYRO_SATURATED: the rate is beyond full scale, so the
+        rotation is not measured) or stuck (the driver's GYRO_STUCK for the triple, or one
+        axis repeating for GYRO_AXIS_STUCK_SAMPLES samples): the filter is held in
+        re-initialisation while the gyro is suspect, so no attitude measurement is fused
+        into a state the bad gyro has rotated (a fused part would land in the
+        measurement-bias estimate b_q, which nothing observes apart from the attitude,
+        and stay there), and it restarts from the first GPS fix and TRIAD attitude once the
+        gyro is good again. One GYRO_SUSPECT event per run of suspect samples.
+        """
+        flags = int(s.flags)
+        g = s.gyro_rad_s
+        last, same = self._gyro_last, self._gyro_same
+        for i in range(3):
+            v = float(g[i])
+            if v == last[i]:
+                same[i] += 1
+                if same[i] >= GYRO_AXIS_STUCK_SAMPLES - 1:
+                    flags |= _GYRO_STUCK
+            else:
+                last[i] = v
+                same[i] = 0
+        if not flags & _GYRO_BAD:
+            self._gyro_suspect = False
+            return
+        c = self.counters
+        c["gyro_suspect_samples"] += 1
+        if not self._gyro_suspect:
+            self._gyro_suspect = True
+            c["gyro_suspect"] += 1
+            self.events.emit(self.clock.now_ns(), int(Severity.WARNING), AppEvent.GYRO_SUSPECT,
+                             flags & _GYRO_BAD)
+        if self.initialized and self.mekf is not None:
+            self._request_filter_reinit()  # again each sample: completes only after the fault
 
     def _mag_invalid(self) -> None:
         """Count an unusable magnetometer sample; one event per run of them."""
@@ -672,7 +731,35 @@ class App:
             return
         self._imu_fresh = False
         s = self.sample
-        self.mekf.propagate(s.t_s + self.offset_s, s.gyro_rad_s, s.accel_m_s2)
+        t = s.t_s + self.offset_s
+        mk = self.mekf
+        st = int(mk.propagate(t, s.gyro_rad_s, s.accel_m_s2))
+        if st & _NOT_PROPAGATED:
+            if st & (_REINIT | int(MekfStatus.NOT_INITIALIZED)):
+                self._prop_t = math.nan
+            return
+        gap, self._prop_t = t - self._prop_t, t
+        if gap > 1.5 * mk.dt_nominal_s:
+            self._imu_gap(gap)
+
+    def _imu_gap(self, gap_s: float) -> None:
+        """The filter bridged ``gap_s`` without IMU samples: re-acquire the attitude if the
+        coast is worse than its covariance (fault path).
+
+        Across a gap the filter holds the first sample after it, so the coasted rotation
+        carries that one sample's noise for the whole gap, ``sigma_sample gap`` with
+        ``sigma_sample = sqrt(q_gyro / dt)`` (0.175 rad/s per sample in the paper
+        scenario), while the filter's covariance grows only by ``q_gyro gap`` (white
+        noise). Once that exceeds the smallest attitude sigma (gaps beyond ~0.1 s here:
+        0.5 s of NaN gyro or Inf accelerometer leave 0.1-0.3 rad that every attitude
+        measurement is then gated against, for up to ~30 s), the attitude is re-acquired
+        like after a saturated gyro (see :meth:`_gyro_check`).
+        """
+        mk = self.mekf
+        mk.sigma("att", out=self._sig_att)
+        if gap_s * math.sqrt(mk.q_gyro / mk.dt_nominal_s) > float(self._sig_att.min()):
+            self.counters["imu_gap_reinits"] += 1
+            self._request_filter_reinit()
 
     def task_gps_read(self) -> None:
         buf = self._gps_buf
@@ -864,6 +951,8 @@ class App:
             st |= _ST_UPSET
         if self._repair_failed:
             st |= _ST_REPAIR_FAILED
+        if self._gyro_suspect:
+            st |= _ST_GYRO_SUSPECT
         s.app_status = self.app_status = st
         s.status_word = s.app_status
         fix = self.fix

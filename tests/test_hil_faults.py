@@ -198,3 +198,102 @@ def test_reinit_restores_position_within_3sigma(tmp_path):
     d = mk.position_eci_m - world.r_eci_at(world.index(mk.t_s))
     app.shutdown()
     assert np.all(np.abs(d) <= 3.0 * mk.sigma("r")), d
+
+
+def _hil_app(tmp_path, duration_s=60.0):
+    from hil.emulation import StreamingOrbitWorld
+    from hil.faults_common import GroundSigner, build_app
+    from hil.faults_sensor import install
+    from hil.scenario import load_scenario
+
+    app, world, link, key = build_app(load_scenario("paper"), duration_s, tmp_path,
+                                      world_cls=StreamingOrbitWorld)
+    inj = install(app, world, hil_build=True, seed=2)
+    app.exe.start(app.clock.now_ns())
+    return app, world, link, GroundSigner(key), inj
+
+
+def _fly_until(app, t_s, probe=None):
+    while app.now_s() < t_s:
+        app.exe.step()
+        if probe is not None:
+            probe()
+
+
+def _first_recovered(app, world, t_from, t_to):
+    """Simulated time at which the attitude is back inside 3 sigma (held 1 s), or None."""
+    from hil.faults import within_3sigma
+
+    ok_since = None
+    while app.now_s() < t_to:
+        for _ in range(10):
+            app.exe.step()
+        now = app.now_s()
+        if now < t_from:
+            continue
+        if within_3sigma(app, world):
+            ok_since = now if ok_since is None else ok_since
+            if now - ok_since >= 1.0:
+                return ok_since
+        else:
+            ok_since = None
+    return None
+
+
+@pytest.mark.parametrize("fault", [
+    # unit, type, axis mask, duration s, magnitude, variant: the campaign's classes
+    (0, mav.FAILURE_TYPE_WRONG, 2, 0.05, 50.0, 0),  # saturated gyro axis (clips at 2000 deg/s)
+    (0, mav.FAILURE_TYPE_STUCK, 2, 2.0, 0.0, 0),  # one gyro axis frozen
+])
+def test_gyro_fault_reacquires_attitude(tmp_path, fault):
+    """A saturated or stuck gyro leaves the propagated attitude 0.4-1 rad off (the stuck
+    value holds one noisy sample, sigma 0.175 rad/s, for 2 s; a saturated axis turns
+    ~0.5 rad in 0.05 s), beyond the gate of every attitude measurement for up to
+    minutes. The App flags it (GYRO_SUSPECT), holds the filter in re-initialisation
+    while the gyro is bad (no measurement fused into a state it rotated) and the
+    attitude is back within 3 sigma of the truth ~1 s after the fault."""
+    from flight.app import AppStatus
+    from flight.mekf import Meas, MekfStatus
+
+    app, world, link, ground, inj = _hil_app(tmp_path)
+    _fly_until(app, 30.0)
+    assert app.counters["gyro_suspect"] == 0 and app.filter_healthy()
+    link.uplink(ground.command(mav.MAV_CMD_INJECT_FAILURE, fault[0], fault[1], 0, *fault[2:]))
+    _fly_until(app, 30.5)
+    f = inj.active.get("gyro")
+    t_end = f.t_end if f is not None else app.now_s()
+    q_fused = app.mekf.stats[Meas.QUATERNION].accepted
+    seen = {"held": 0, "status": 0}
+
+    def probe():
+        if app.now_s() < t_end - 0.02 and app.counters["gyro_suspect"]:
+            seen["held"] += bool(int(app.mekf.status) & MekfStatus.REINIT_PENDING)
+            seen["status"] |= app.app_status
+
+    _fly_until(app, t_end, probe)
+    assert app.counters["gyro_suspect"] == 1
+    assert app.mekf.stats[Meas.QUATERNION].accepted == q_fused  # nothing fused while bad
+    if fault[3] > 0.1:
+        assert seen["held"] > 0 and seen["status"] & AppStatus.GYRO_SUSPECT
+    t_ok = _first_recovered(app, world, t_end, t_end + 10.0)
+    app.shutdown()
+    assert t_ok is not None and t_ok - t_end < 2.0, t_ok
+
+
+def test_imu_gap_reacquires_attitude(tmp_path):
+    """0.5 s of +Inf accelerometer samples: the filter skips them (gyro too) and coasts the
+    gap on the next sample, whose noise (0.175 rad/s) then rotates the attitude for the
+    whole gap (~0.1-0.3 rad) while its covariance grows by q_gyro * 0.5 s only. The App
+    re-acquires the attitude after such a gap; back inside 3 sigma ~1 s later."""
+    app, world, link, ground, inj = _hil_app(tmp_path)
+    _fly_until(app, 30.0)
+    link.uplink(ground.command(mav.MAV_CMD_INJECT_FAILURE, 1, mav.FAILURE_TYPE_GARBAGE, 0, 4,
+                               0.5, 0.0, 2))
+    _fly_until(app, 30.5)
+    t_end = inj.active["accel"].t_end
+    _fly_until(app, t_end)
+    t_ok = _first_recovered(app, world, t_end, t_end + 10.0)
+    gaps = app.counters["imu_gap_reinits"]
+    app.shutdown()
+    assert gaps == 1
+    assert t_ok is not None and t_ok - t_end < 2.0, t_ok
