@@ -58,7 +58,7 @@ from hil.sensors import AU_M, draw_errors, ecef_rotations, emulate, run_seed_seq
 from hil.truth import OMEGA_EARTH_RAD_S
 from hil.truth import build_truth, elements_to_rv, rate_profile
 
-__all__ = ["OrbitWorld", "StreamingOrbitWorld", "PtyGps", "attach_sun_sensor", "vehicle_config", "VEHICLE_PATH", "make_app",
+__all__ = ["OrbitWorld", "StreamingOrbitWorld", "GeometryCache", "PtyGps", "attach_sun_sensor", "vehicle_config", "VEHICLE_PATH", "make_app",
            "gps_burst"]
 
 VEHICLE_PATH = Path(__file__).parent / "vehicles" / "orbit-emulated.toml"
@@ -289,6 +289,36 @@ class OrbitWorld:
                 + self._css_rng.standard_normal(6) * self.css_noise_a)
 
 
+class GeometryCache:
+    """Bounded store of :meth:`StreamingOrbitWorld._geometry` results (oldest evicted).
+
+    For campaigns that fly many worlds of one scenario over the same times (each
+    entry ~1.2 MB for a 60 s chunk at 100 Hz). Not for the soak: its memory must stay flat.
+    """
+
+    def __init__(self, max_entries: int = 40) -> None:
+        from collections import OrderedDict
+
+        self.max_entries = int(max_entries)
+        self._d: OrderedDict = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key):
+        g = self._d.get(key)
+        if g is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+            self._d.move_to_end(key)
+        return g
+
+    def put(self, key, geo: dict) -> None:
+        self._d[key] = geo
+        while len(self._d) > self.max_entries:
+            self._d.popitem(last=False)
+
+
 def _rk4_orbit_scalar(r0_m, v0_m_s, h_s: float, n_steps: int, pole_gcrf, degree: int,
                       every: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """:func:`hil.truth.rk4_orbit` (same RK4, same zonal gravity) in scalar Python.
@@ -384,7 +414,8 @@ class StreamingOrbitWorld:
     """
 
     def __init__(self, scn: dict, vehicle: dict, run_index: int = 0, field_model=None,
-                 raw_bus_hook=None, chunk_s: float = 60.0) -> None:
+                 raw_bus_hook=None, chunk_s: float = 60.0,
+                 geometry_cache: GeometryCache | None = None) -> None:
         from flight.wmm import MagneticModel
 
         icfg = vehicle["imu"]
@@ -431,6 +462,12 @@ class StreamingOrbitWorld:
         self._k = -1
         self.fixes_sent = 0
         self.chunks_built = 0
+        self.geometry_cache = geometry_cache
+        self._geo_key = (self.n, self.chunk_n, self.imu_hz, self._sub, self.gps_every,
+                         self.jd_tt0, self.jd_ut10, self.year0, self._pole.tobytes(),
+                         repr(sorted(o.items())), repr(sorted(scn["attitude"].items())),
+                         self.field_model.field_ecef_batch(  # the field model's fingerprint
+                             np.array([[7.0e6, 1.0e6, 2.0e6]]), np.array([self.year0])).tobytes())
         self._prev = None
         self._cur = self._chunk(0, None)
 
@@ -445,6 +482,46 @@ class StreamingOrbitWorld:
             r0, v0 = self._x0
         else:
             r0, v0 = prev["r"][-1], prev["v"][-1]
+        geo = self._geometry(c, k0, k1, t, r0, v0)
+        r, v, q, a_body = geo["r"], geo["v"], geo["q"], geo["a"]
+        w0 = geo["w0"]
+        err = self.errors
+        rng = np.random.default_rng(np.random.SeedSequence([*self._seed, 9, c]))
+        pn = self.scn["truth"]["process_noise"]
+        ms = self.scn["truth"]["measurement_sigma"]
+        m = len(t)
+        sq = math.sqrt(hz)
+        gyro = imu_model.corrupt(geo["g"][:, None] * w0, err["b_g"], err["s_g"], err["gamma_g"],
+                                 rng.standard_normal((m, 3)) * (pn["gyro_rad_s_per_sqrt_hz"] * sq))
+        accel = imu_model.corrupt(np.zeros((m, 3)), err["b_a"], err["s_a"], err["gamma_a"],
+                                  rng.standard_normal((m, 3)) * (pn["accel_m_s2_per_sqrt_hz"] * sq))
+        mag = geo["b_body"] + rng.standard_normal((m, 3)) * self._mag_noise_nt
+        gk, rg_p, rg_v = geo["gk"], geo["gps_r_ecef"], geo["gps_v_ecef"]
+        ge = self.gps_every
+        zp = rg_p + err["b_p"] + rng.standard_normal((len(gk), 3)) * ms["gps_position_m"]
+        zv = rg_v + err["b_v"] + rng.standard_normal((len(gk), 3)) * ms["gps_velocity_m_s"]
+        self.chunks_built += 1
+        return {"c": c, "k0": k0, "k1": k1, "r": r, "v": v, "q": q, "a": a_body, "gyro": gyro,
+                "accel": accel, "mag": mag, "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0,
+                "gps_r": zp, "gps_v": zv}
+
+    def _geometry(self, c: int, k0: int, k1: int, t: np.ndarray, r0, v0) -> dict:
+        """The noise-free part of chunk ``c`` (orbit, attitude, field, GPS geometry).
+
+        It depends on the scenario and the chunk's initial state only, not on the
+        run's random constants or noise, so a :class:`GeometryCache` shared by worlds
+        of the same scenario (the sensor campaign's App runs) computes it once; the
+        cached arrays are read-only and the chunks built from them are bit-identical.
+        """
+        cache = self.geometry_cache
+        key = None
+        if cache is not None:
+            key = (self._geo_key, c, k0, k1, np.asarray(r0, dtype=float).tobytes(),
+                   np.asarray(v0, dtype=float).tobytes())
+            hit = cache.get(key)
+            if hit is not None:
+                return hit
+        hz = self.imu_hz
         o = self.scn["orbit"]
         r, v = _rk4_orbit_scalar(r0, v0, 1.0 / (hz * self._sub), (k1 - k0) * self._sub,
                                  self._pole, o["gravity_degree"], every=self._sub)
@@ -453,16 +530,6 @@ class StreamingOrbitWorld:
         g, big_g = rate_profile(t, a["profile"], a["detumble_s"], a["residual_fraction"])
         q = quat.multiply(quat.from_rotvec(big_g[:, None] * w0),
                           quat.normalize(np.asarray(a["initial_q_body_eci"], dtype=float)))
-        err = self.errors
-        rng = np.random.default_rng(np.random.SeedSequence([*self._seed, 9, c]))
-        pn = self.scn["truth"]["process_noise"]
-        ms = self.scn["truth"]["measurement_sigma"]
-        m = len(t)
-        sq = math.sqrt(hz)
-        gyro = imu_model.corrupt(g[:, None] * w0, err["b_g"], err["s_g"], err["gamma_g"],
-                                 rng.standard_normal((m, 3)) * (pn["gyro_rad_s_per_sqrt_hz"] * sq))
-        accel = imu_model.corrupt(np.zeros((m, 3)), err["b_a"], err["s_a"], err["gamma_a"],
-                                  rng.standard_normal((m, 3)) * (pn["accel_m_s2_per_sqrt_hz"] * sq))
         # magnetometer: Earth orientation interpolated between 1 s nodes
         n0, n1 = math.floor(t[0]), math.floor(t[-1]) + 1
         nodes = np.arange(n0, n1 + 1, dtype=float)
@@ -475,9 +542,8 @@ class StreamingOrbitWorld:
         year = self.year0 + t / (365.25 * 86400.0)
         b_gcrf = np.einsum("kij,kj->ki", rot, self.field_model.field_ecef_batch(r_ecef, year))
         a_body = quat.to_dcm(q)
-        mag = (np.einsum("kij,kj->ki", a_body, b_gcrf)
-               + rng.standard_normal((m, 3)) * self._mag_noise_nt)
-        # GPS epochs in (k0, k1]: exact Earth orientation, ECEF biases and noise (hil.sensors)
+        b_body = np.einsum("kij,kj->ki", a_body, b_gcrf)
+        # GPS epochs in (k0, k1]: exact Earth orientation (ECEF biases and noise: _chunk)
         ge = self.gps_every
         gk = np.arange((k0 // ge + 1) * ge, k1 + 1, ge)
         loc = gk - k0
@@ -486,14 +552,14 @@ class StreamingOrbitWorld:
                        for d in day]).reshape(len(gk), 3, 3)
         rr, vv = r[loc], v[loc]
         v_rel = vv - OMEGA_EARTH_RAD_S * np.cross(rg[:, :, 2], rr)
-        zp = (np.einsum("kji,kj->ki", rg, rr) + err["b_p"]
-              + rng.standard_normal((len(gk), 3)) * ms["gps_position_m"])
-        zv = (np.einsum("kji,kj->ki", rg, v_rel) + err["b_v"]
-              + rng.standard_normal((len(gk), 3)) * ms["gps_velocity_m_s"])
-        self.chunks_built += 1
-        return {"c": c, "k0": k0, "k1": k1, "r": r, "v": v, "q": q, "a": a_body, "gyro": gyro,
-                "accel": accel, "mag": mag, "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0,
-                "gps_r": zp, "gps_v": zv}
+        geo = {"r": r, "v": v, "q": q, "a": a_body, "g": g, "w0": w0, "b_body": b_body,
+               "gk": gk, "gps_r_ecef": np.einsum("kji,kj->ki", rg, rr),
+               "gps_v_ecef": np.einsum("kji,kj->ki", rg, v_rel)}
+        if cache is not None:
+            for arr in geo.values():
+                arr.flags.writeable = False
+            cache.put(key, geo)
+        return geo
 
     def _at(self, k: int) -> tuple[dict, int]:
         """(chunk, local index) of IMU sample ``k``, generating forward as needed."""

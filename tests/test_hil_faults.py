@@ -297,3 +297,30 @@ def test_imu_gap_reacquires_attitude(tmp_path):
     app.shutdown()
     assert gaps == 1
     assert t_ok is not None and t_ok - t_end < 2.0, t_ok
+
+
+def test_geometry_cache_bit_identical(tmp_path):
+    """Worlds sharing a GeometryCache (the sensor campaign's App runs) produce the very
+    chunks of an uncached world of the same run, and share the geometry across runs
+    (same orbit, other random constants and noise)."""
+    import numpy as np
+
+    from hil.emulation import GeometryCache, StreamingOrbitWorld, vehicle_config
+    from hil.scenario import load_scenario
+
+    scn = load_scenario("paper")
+    scn["scenario"]["duration_s"] = 50.0
+    cfg = vehicle_config(scn, tmp_path)
+    cache = GeometryCache()
+    ref = StreamingOrbitWorld(scn, cfg, run_index=3, chunk_s=20.0)
+    other = StreamingOrbitWorld(scn, cfg, run_index=4, chunk_s=20.0, geometry_cache=cache)
+    same = StreamingOrbitWorld(scn, cfg, run_index=3, chunk_s=20.0, geometry_cache=cache)
+    for k in range(0, 5000, 50):
+        a, _ = ref._at(k)
+        o, _ = other._at(k)
+        b, _ = same._at(k)
+        for key, v in a.items():
+            if isinstance(v, np.ndarray):
+                assert np.array_equal(v, b[key]), key
+        assert np.array_equal(a["r"], o["r"]) and not np.array_equal(a["gyro"], o["gyro"])
+    assert cache.misses == 3 and cache.hits == 3
