@@ -149,6 +149,15 @@ def _run_job(name: str, scn: dict, quick: bool, seed: int, work: str, trials, kw
     return asdict(r)
 
 
+_ORDER = ("soak_filter", "link", "soak_app", "seu", "power", "stream", "hostile", "soak", "sensor")
+"""Order in which the parallel runner submits the pieces (longest first)."""
+
+def _rank(job) -> int:
+    name, _, kw = job
+    parts = kw.get("parts")
+    return _ORDER.index(f"soak_{parts[0]}" if name == "soak" and parts else name)
+
+
 _SAME = {"recovery_bound_s", "max_growth_bytes", "max_rss_growth_bytes", "window_s"}
 
 
@@ -228,8 +237,9 @@ def run_campaigns(names, *, quick: bool, out: str | Path, seed: int = 1, scn: di
             if len(done[name]) == n_jobs[name]:
                 finish(name)
     else:
-        # longest first: the 24 h filter soak, then the rest in campaign order
-        jobs.sort(key=lambda j: (j[0] != "soak" or j[2].get("parts") != ("filter",)))
+        # longest first (the 24 h filter soak, the link outages, ...), the many short sensor
+        # batches last, so they fill the other worker while the long pieces run
+        jobs.sort(key=_rank)
         with ProcessPoolExecutor(max_workers=workers) as ex:
             futs = {ex.submit(_run_job, name, scn, quick, seed, work(name, i), trials, kw):
                     (name, i) for name, i, kw in jobs}

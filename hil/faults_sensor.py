@@ -332,7 +332,8 @@ def _detect_counters(app, inj) -> int:
     """Sum of every fault indicator the flight code keeps (counters, rejections, retries)."""
     c = app.counters
     n = (c["imu_errors"] + c["imu_not_ready"] + c["fixes_rejected"] + c["triad_failures"]
-         + c["time_resyncs"])
+         + c["time_resyncs"] + c.get("gyro_suspect", 0)
+         + c.get("imu_gap_reinits", 0))
     mk = app.mekf
     if mk is not None:
         mc = mk.counters
@@ -355,6 +356,21 @@ def _position_within_3sigma(app, world) -> bool:
     return bool(np.all(np.abs(d) <= 3.0 * mk.sigma("r")))
 
 
+def _miss_state(app, world, tr, now: float) -> list:
+    """What a trial that missed the bound looked like at the end (for the report):
+    axis mask, fault start (s of the App run), worst attitude error (rad) and in filter
+    sigmas, filter status word, filter re-initialisations so far in this App run."""
+    from hil.faults import attitude_error_rad
+
+    mk = app.mekf
+    if mk is None:
+        return [tr.mask, round(tr.t_cmd, 2), None, None, None, None]
+    e = np.abs(attitude_error_rad(world, mk))
+    s = mk.sigma("att")
+    return [tr.mask, round(tr.t_cmd, 2), round(float(e.max()), 4), round(float((e / s).max()), 2),
+            int(mk.status), int(mk.counters["reinitializations"])]
+
+
 def _gps_silent(app, now: float) -> bool:
     return not now - app._fix_rx_t < 1.0 if math.isfinite(app._fix_rx_t) else True
 
@@ -364,9 +380,9 @@ class _Trial:
                  "magnitude")
 
 
-FULL_PER_CLASS = 200
-"""Full-form trials per sensor class: App in the loop costs ~0.3 s of one core per trial
-here, so 1000 per class (24 000 trials) would take ~60 min on two (docs/faults.md)."""
+FULL_PER_CLASS = 1000
+"""Full-form trials per sensor class (issue 11: at least 1000); ~0.1 s of one core per
+trial here (docs/faults.md, "Cost")."""
 
 SENSOR_BATCH = 240
 """Trials per App run (10 of each class): one warm-up per batch, on a streaming world."""
@@ -407,14 +423,34 @@ def run_sensor(scn, *, quick: bool, seed: int, work, trials=None, batches=None) 
     return res
 
 
-def _sensor_batch(scn, plan, rng, seed, work, res: CampaignResult) -> list:
-    """Run ``plan`` on one App; returns the trials not run (the App's filter was lost)."""
+_GEOMETRY = None
+
+
+def _geometry_cache():
+    global _GEOMETRY
+    if _GEOMETRY is None:
+        from hil.emulation import GeometryCache
+
+        _GEOMETRY = GeometryCache(max_entries=40)
+    return _GEOMETRY
+
+
+def _sensor_batch(scn, plan, rng, seed, work, res: CampaignResult, trace=None) -> list:
+    """Run ``plan`` on one App; returns the trials not run (the App's filter was lost).
+
+    ``trace(app, world, inj, trial, now_s)``: called every 10 frames while a trial
+    runs (diagnostics only).
+    """
     warm = 20.0
     dur = warm + sum(c[4] + 12.0 for c in plan) + RECOVERY_BOUND_S
+    import functools
+
     from hil.emulation import StreamingOrbitWorld
 
-    app, world, link, key = build_app(scn, dur, work, run_index=seed % 1000,
-                                      world_cls=StreamingOrbitWorld)
+    # the App runs of a process fly the same orbit over the same times: its geometry
+    # (orbit, attitude, field, Earth orientation) is computed once (hil.emulation.GeometryCache)
+    world_cls = functools.partial(StreamingOrbitWorld, geometry_cache=_geometry_cache())
+    app, world, link, key = build_app(scn, dur, work, run_index=seed % 1000, world_cls=world_cls)
     link.keep = False
     inj = install(app, world, hil_build=True, seed=seed)
     ground = GroundSigner(key)
@@ -443,6 +479,7 @@ def _sensor_batch(scn, plan, rng, seed, work, res: CampaignResult) -> list:
                     mask = c[3] if c[3] else 0
                     if mask and rng.random() < 0.5:
                         mask = 1 << rng.randrange(3)
+                    tr.mask = mask
                     tr.det0 = _detect_counters(app, inj)
                     tr.detected = False
                     link.uplink(ground.command(mav.MAV_CMD_INJECT_FAILURE, c[1], c[2], 0, mask,
@@ -453,6 +490,8 @@ def _sensor_batch(scn, plan, rng, seed, work, res: CampaignResult) -> list:
                 elif now > t_next + RECOVERY_BOUND_S:
                     break  # never settled: the rest of this batch is not run
                 continue
+            if trace is not None:
+                trace(app, world, inj, tr, now)
             f = inj.active.get(UNITS[tr.cls[1]])
             if tr.state == "armed":
                 if f is not None:
@@ -483,11 +522,14 @@ def _sensor_batch(scn, plan, rng, seed, work, res: CampaignResult) -> list:
                     if not _position_within_3sigma(app, world):
                         # attitude is the stated promise; position is reported
                         p["position_outside_3sigma"] = p.get("position_outside_3sigma", 0) + 1
-                    tr, t_next = None, now + 1.0
+                    # the next trial may start at once: the attitude has just been inside
+                    # 3 sigma for the whole 1 s hold (a gap here cost a quarter of the run)
+                    tr, t_next = None, now
             else:
                 tr.ok_since = None
                 if now - tr.t_end > RECOVERY_BOUND_S:
-                    res.details["failed"].append([tr.cls[0], "not recovered in bound"])
+                    res.details["failed"].append([tr.cls[0], "not recovered in bound",
+                                                  *_miss_state(app, world, tr, now)])
                     if tr.detected:
                         res.detected += 1
                         per[tr.cls[0]]["detected"] += 1
