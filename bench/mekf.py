@@ -10,6 +10,9 @@ per-cycle pieces (median over repeats of 1000 calls each, see docs/mekf.md);
 and the 1-minute load average at start and end (the machine is shared: read
 the halfsat figures against the filterpy baseline of the same run).
 
+The filter runs on its compiled kernels (``flight._mekf_core``, when built)
+and, as a second same-run baseline, on its numpy reference backend.
+
 Usage: ``python bench/mekf.py [--repeats N] [--cycles N]``
 """
 
@@ -59,10 +62,10 @@ def _scenario(n_steps: int):
     return m.config, truth, t0, seq
 
 
-def bench_halfsat(mode: str, cycles: int, repeats: int) -> dict:
+def bench_halfsat(mode: str, cycles: int, repeats: int, kernels: str = "auto") -> dict:
     """Each repeat replays the same `cycles` steps from the same filter state."""
     cfg, truth, t0, seq = _scenario(cycles)
-    base = Mekf({"filter": {"covariance_mode": mode}})
+    base = Mekf({"filter": {"covariance_mode": mode, "kernels": kernels}})
     m0 = Truth(base, np.random.default_rng(1), noise=True)
     run(base, m0, duration_s=2.0, imu_hz=100.0)
     import copy
@@ -100,9 +103,11 @@ def bench_halfsat(mode: str, cycles: int, repeats: int) -> dict:
         prop(m, s)
         m.update_quaternion(s[0], s[5], "inertial")
 
+    u_body = {id(s): quat.rotate(s[5], u_ref) for s in seq}  # outside the timed loop
+
     def vec(m, s):
         prop(m, s)
-        m.update_vector(s[0], quat.rotate(s[5], u_ref), u_ref, 0.05)
+        m.update_vector(s[0], u_body[id(s)], u_ref, 0.05)
 
     def cycle(m, s):
         prop(m, s)
@@ -220,13 +225,19 @@ def main(argv=None) -> dict:
     res = {"benchmark": "mekf", "states": 42, "measurement_rows_per_cycle": 9,
            "repeats": args.repeats, "cycles_per_repeat": args.cycles,
            "load_average_1min_start": os.getloadavg()[0]}
+    res["kernels"] = Mekf().kernels
     for mode in ("per_sample", "accumulated"):
         res[mode] = bench_halfsat(mode, args.cycles, args.repeats)
+    # the numpy reference backend of the same filter (flight/mekf.py), same run
+    res["numpy_backend"] = {mode: bench_halfsat(mode, args.cycles, args.repeats, "numpy")
+                            for mode in ("per_sample", "accumulated")}
     res["baseline_filterpy_ekf"] = bench_filterpy(args.cycles, args.repeats)
     res["breakdown_us"] = breakdown(args.repeats)
     res["load_average_1min_end"] = os.getloadavg()[0]
     best = min(res["per_sample"]["cycle_us"], res["accumulated"]["cycle_us"])
     res["speedup_vs_filterpy_cycle"] = res["baseline_filterpy_ekf"]["cycle_us"] / best
+    best_np = min(res["numpy_backend"][m]["cycle_us"] for m in ("per_sample", "accumulated"))
+    res["speedup_vs_numpy_backend_cycle"] = best_np / best
     res["targets"] = {"propagate_us": 20.0, "pos_vel_quat_update_us": 40.0,
                       "speedup_vs_filterpy_cycle": 5.0, "bytes_retained_per_cycle": 0}
     print(json.dumps(res, indent=2))

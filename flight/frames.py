@@ -625,8 +625,8 @@ class EarthOrientation:
     Construction raises :class:`FrameError` for a bad ``refresh_s``.
     """
 
-    __slots__ = ("refresh_s", "ecef_to_gcrf", "pole_gcrf", "_p", "_s", "_jd_tt_slow",
-                 "n_slow_updates")
+    __slots__ = ("refresh_s", "ecef_to_gcrf", "pole_gcrf", "_p", "_p_flat", "_m_flat", "_s",
+                 "_jd_tt_slow", "n_slow_updates")
 
     def __init__(self, refresh_s: float = 60.0):
         r = float(refresh_s)
@@ -636,10 +636,22 @@ class EarthOrientation:
         self.ecef_to_gcrf = np.eye(3)
         self.pole_gcrf = np.array([0.0, 0.0, 1.0])
         self._p = np.eye(3)
+        self._p_flat = self._p.reshape(9)  # flat views: one tolist / cheap element writes
+        self._m_flat = self.ecef_to_gcrf.reshape(9)
         self._s = 0.0
         self._jd_tt_slow = -math.inf
         self.n_slow_updates = 0
         """How many times the precession-nutation part was recomputed (telemetry/test)."""
+
+    def __getstate__(self):
+        # copy and pickle without the flat view (a copied view would not alias the matrix)
+        return {k: getattr(self, k) for k in self.__slots__ if k not in ("_m_flat", "_p_flat")}
+
+    def __setstate__(self, state) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+        self._m_flat = self.ecef_to_gcrf.reshape(9)
+        self._p_flat = self._p.reshape(9)
 
     def update(self, jd_tt: float, jd_ut1: float) -> None:
         """Refresh the rotation for JD(TT) ``jd_tt`` and JD(UT1) ``jd_ut1``."""
@@ -652,7 +664,14 @@ class EarthOrientation:
             self.pole_gcrf[1] = self._p[1, 2]
             self.pole_gcrf[2] = self._p[2, 2]
             self.n_slow_updates += 1
-        _fill_ecef_to_gcrf(self.ecef_to_gcrf, self._p, earth_rotation_angle(jd_ut1) - self._s)
+        # m = p R3(-theta), theta = ERA - s (as _fill_ecef_to_gcrf, on floats)
+        theta = earth_rotation_angle(jd_ut1) - self._s
+        c, sn = math.cos(theta), math.sin(theta)
+        p00, p01, p02, p10, p11, p12, p20, p21, p22 = self._p_flat.tolist()
+        m = self._m_flat
+        m[0], m[1], m[2] = p00 * c + p01 * sn, p01 * c - p00 * sn, p02
+        m[3], m[4], m[5] = p10 * c + p11 * sn, p11 * c - p10 * sn, p12
+        m[6], m[7], m[8] = p20 * c + p21 * sn, p21 * c - p20 * sn, p22
 
     def _rot(self, u, out, transpose: bool) -> None:
         m = self.ecef_to_gcrf

@@ -43,17 +43,24 @@ Design notes (why the code looks like this):
   innovation squared (:mod:`flight.chi2`), rejected when non-finite, stale or
   in the future, and every rejection is counted and sets a named bit.
 * **Integrity**: before the first gain of each filter step that has a
-  measurement, P is symmetrised and proven positive definite by a LAPACK
-  Cholesky factorisation (:mod:`flight.mekf_kernels`); at 10 Hz while
+  measurement, P is symmetrised and proven positive definite by a Cholesky
+  factorisation (compiled, or LAPACK through :mod:`flight.mekf_kernels`); at 10 Hz while
   propagating, the state and the variances are checked and P symmetrised;
   the Cholesky also runs once per second.
 * **No allocation after construction**: all arrays and views are built in
   ``__init__``; the cyclic methods use ``out=`` numpy calls and scalar math.
-* **Speed**: at this size a numpy call costs ~1 us whatever its size and an
-  element access ~80 ns, so the hot path is organised by call count: scalar
-  float code for vectors and quaternions, the transition from one template
-  product (:meth:`Mekf._build_phi`), the Joseph form as one product. Figures
-  and the per-piece profile: ``docs/mekf.md`` and ``bench/mekf.py``.
+* **Speed: two backends, one filter.** At this size a numpy call costs ~1 us
+  whatever its size, so the hot path has a compiled backend,
+  :mod:`flight._mekf_core` (``flight/_mekf_core.c``, built by ``pip install``
+  where a C compiler exists): one call per strapdown step, per covariance
+  transition, per measurement model and per Joseph update, on the same
+  preallocated arrays. The numpy code beside each call is the reference
+  backend (``filter.kernels = "numpy"``, and what runs where the module is
+  not built); it is organised by call count (scalar float code for vectors
+  and quaternions, the transition from one template product, the Joseph
+  form as one product). tests/test_mekf_core.py checks every kernel against
+  textbook formulas and flies both backends through the same sequence.
+  Figures: ``docs/mekf.md`` and ``bench/mekf.py``.
 """
 
 from __future__ import annotations
@@ -73,7 +80,16 @@ from flight.chi2 import gate_threshold
 from flight.mekf_config import BLOCK_NAMES, config_from_mapping, default_config, load_config
 from flight.timesys import Epoch
 
-__all__ = ["Mekf", "MekfStatus", "Meas", "Reject", "BLOCK_SIZES", "OMEGA_EARTH_RAD_S"]
+try:  # the compiled hot path (flight/_mekf_core.c), built by `pip install` where a C compiler is
+    from flight import _mekf_core as _core_module
+except ImportError:  # pragma: no cover - not built: the numpy backend runs instead
+    _core_module = None
+
+HAVE_COMPILED_CORE = _core_module is not None
+"""True when :mod:`flight._mekf_core` is built (``filter.kernels = "auto"`` then uses it)."""
+
+__all__ = ["Mekf", "MekfStatus", "Meas", "Reject", "BLOCK_SIZES", "OMEGA_EARTH_RAD_S",
+           "HAVE_COMPILED_CORE"]
 
 OMEGA_EARTH_RAD_S = 7.292115e-5
 """WGS-84 nominal mean angular velocity of the Earth (NIMA TR8350.2, 3rd ed.)."""
@@ -204,6 +220,12 @@ class Mekf:
         self.max_consecutive_rejections = fcfg["max_consecutive_rejections"]
         self.gravity_degree = fcfg["gravity_degree"]
         self.accumulate = fcfg["covariance_mode"] == "accumulated"
+        # hot-path backend: the compiled kernels or their numpy reference (same arithmetic)
+        if fcfg["kernels"] == "compiled" and _core_module is None:
+            raise ValueError("filter.kernels = 'compiled' but flight._mekf_core is not built "
+                             "(reinstall with a C compiler: pip install -e .)")
+        self._core = None if fcfg["kernels"] == "numpy" else _core_module
+        self.kernels = "numpy" if self._core is None else "compiled"
 
         # ---- layout
         self.blocks = ("r", "v", "att") + tuple(b for b in BLOCK_NAMES if b in fcfg["blocks"])
@@ -231,6 +253,8 @@ class Mekf:
                          "s_g": self.s_g, "gamma_g": self.gamma_g}
         self.lever_arm_body_m = np.array(fcfg["lever_arm_body_m"], dtype=float)
         self._has_lever_arm = bool(np.any(self.lever_arm_body_m != 0.0))
+        self._i_bp = self.index["b_p"].start if "b_p" in self.index else -1
+        self._i_bv = self.index["b_v"].start if "b_v" in self.index else -1
 
         # ---- covariance
         self.P = np.zeros((n, n))
@@ -260,7 +284,7 @@ class Mekf:
                          "reinit_requests": 0}
         self._reinit_have = [False, False, False]  # position, velocity, attitude
         self._reinit_t = [math.nan, math.nan, math.nan]  # their measurement times
-        self._acc_i = (0.0, 0.0, 0.0)
+        self._acc_eci = np.zeros(3)  # inertial acceleration of the last step (m/s^2)
 
         # ---- work arrays (propagation); see _build_phi for the factorisation
         self._u7 = np.zeros(7)  # [f_hat (m/s^2), omega_hat (rad/s), 1], body
@@ -274,6 +298,8 @@ class Mekf:
         self._adq = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # A(dq) of the step
         self._k_a_inv = np.eye(3)
         self._k_g_inv = np.eye(3)
+        self._k_a_inv_flat = self._k_a_inv.reshape(9)
+        self._k_g_inv_flat = self._k_g_inv.reshape(9)
         self._kinv_t = (_EYE_T, _EYE_T)  # the same as float tuples (scalar correction)
         self._imu_dirty = False
         self._imu_sk = any(self.active[b] for b in ("s_a", "gamma_a", "s_g", "gamma_g"))
@@ -295,6 +321,7 @@ class Mekf:
         tpl_x = self._tpl[54:].reshape(9, 36, 7)
         tpl_x[0:3, 0:3, 6] = np.eye(3)
         self._sens_tpl = kern.sensitivity_templates()
+        self._sens_tpl_k = (self._sens_tpl[0], self._sens_tpl[1])
         self._tpl_sens = (tpl_x[3:6, 12:24, :].reshape(3, 84), tpl_x[6:9, 24:36, :].reshape(3, 84))
         assert all(np.shares_memory(v, self._tpl) for v in self._tpl_sens)
         self._tpl_out = np.zeros(378)
@@ -340,6 +367,7 @@ class Mekf:
                 self._h_kind[kind][:, self.index[blk]] = np.eye(3)
         self._h[2] = self._h_kind[Meas.POSITION]
         self._neg_rt_wx = np.zeros((3, 3))  # -R^T [omega_E x], with the Earth orientation
+        self._neg_rt_wx_flat = self._neg_rt_wx.reshape(9)
         self._ut = [np.zeros((2 * m, n)) for m in (1, 2, 3)]
         self._vt = [np.zeros((2 * m, n)) for m in (1, 2, 3)]
         self._kt = [u[:m] for m, u in zip((1, 2, 3), self._ut, strict=True)]
@@ -362,6 +390,7 @@ class Mekf:
         self._chol = np.zeros((n, n))
         self._chol_in = np.zeros((n, n))
         self._zero_prior = tuple(j for j in range(n) if self.P0_diag[j] == 0.0)
+        self._zero_prior_mask = (self.P0_diag == 0.0).astype(float)  # for the compiled Cholesky
         self._sane_t = math.nan
         self._colv = np.zeros(n)
         self._p_dd = self.P[:9, :9]
@@ -385,6 +414,7 @@ class Mekf:
         self._omega_e_x = np.zeros((3, 3))
         self.eo = frames.EarthOrientation()
         self._earth_t = math.nan
+        self._earth_slow = -1  # EarthOrientation.n_slow_updates at the last pole refresh
 
         # ---- read-only views for the accessors
         def ro(a):
@@ -419,20 +449,34 @@ class Mekf:
         return self._jd_tt0 + t_s / 86400.0
 
     def _update_earth(self, t_s: float) -> None:
-        """Earth orientation at ``t_s`` (cached: GPS position and velocity share an epoch)."""
+        """Earth orientation at ``t_s`` (cached: GPS position and velocity share an epoch).
+
+        The pole (and ``omega_E`` along it) moves only with the slow
+        precession-nutation part (:class:`flight.frames.EarthOrientation`), so it
+        is refreshed only when that part is. The velocity Jacobian block
+        ``-R^T [omega_E x]`` is formed from ``R^T omega_E = omega_E z`` (the pole
+        is the ITRF z axis; polar motion neglected, as in :mod:`flight.frames`):
+        ``-R^T [omega_E x] = -omega_E [z x] R^T``.
+        """
         if t_s == self._earth_t:
             return
         self._earth_t = t_s
-        self.eo.update(self._jd_tt0 + t_s / 86400.0, self._jd_ut10 + t_s / 86400.0)
-        self._pole[:] = self.eo.pole_gcrf
-        self._pole_t = tuple(self._pole.tolist())
+        eo = self.eo
+        eo.update(self._jd_tt0 + t_s / 86400.0, self._jd_ut10 + t_s / 86400.0)
+        if eo.n_slow_updates != self._earth_slow:
+            self._earth_slow = eo.n_slow_updates
+            self._pole[:] = eo.pole_gcrf
+            self._pole_t = tuple(self._pole.tolist())
+            w = OMEGA_EARTH_RAD_S
+            self._omega_e[0] = w * self._pole[0]
+            self._omega_e[1] = w * self._pole[1]
+            self._omega_e[2] = w * self._pole[2]
+            quat.skew(self._omega_e, out=self._omega_e_x)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = eo.ecef_to_gcrf.tolist()
         w = OMEGA_EARTH_RAD_S
-        self._omega_e[0] = w * self._pole[0]
-        self._omega_e[1] = w * self._pole[1]
-        self._omega_e[2] = w * self._pole[2]
-        quat.skew(self._omega_e, out=self._omega_e_x)
-        np.matmul(self.eo.ecef_to_gcrf.T, self._omega_e_x, out=self._neg_rt_wx)
-        np.negative(self._neg_rt_wx, out=self._neg_rt_wx)
+        n = self._neg_rt_wx_flat  # rows: w (R^T)_1, -w (R^T)_0, 0
+        n[0], n[1], n[2] = w * r01, w * r11, w * r21
+        n[3], n[4], n[5] = -w * r00, -w * r10, -w * r20
 
     # ------------------------------------------------------------------ init
 
@@ -474,6 +518,14 @@ class Mekf:
         (``K^-1 [I, diag x, J(x)]`` over ``[f, w, 1]``, one product per sensor).
         """
         self._imu_dirty = False
+        if self._core is not None:
+            ok = self._core.imu_refresh(self.s_a, self.gamma_a, self.s_g, self.gamma_g,
+                                        self._k_a_inv, self._k_g_inv, self._sens_tpl_k[0],
+                                        self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1])
+            self._kinv_t = (self._k_a_inv_flat.tolist(), self._k_g_inv_flat.tolist())
+            if not ok:
+                self._declare_divergence()
+            return
         ok = True
         inv_t = []
         for k, (s_arr, g_arr, k_inv) in enumerate(((self.s_a, self.gamma_a, self._k_a_inv),
@@ -526,19 +578,24 @@ class Mekf:
         self._st = st
         if self._imu_dirty:
             self._refresh_imu_correction()
-        # corrected sample x_hat = K^-1 (y - b) (flight.imu_model), in floats
-        ka, kg = self._kinv_t
-        ba0, ba1, ba2 = self.b_a.tolist()
-        bg0, bg1, bg2 = self.b_g.tolist()
-        d0, d1, d2 = w0 - bg0, w1 - bg1, w2 - bg2
-        om = (kg[0] * d0 + kg[1] * d1 + kg[2] * d2, kg[3] * d0 + kg[4] * d1 + kg[5] * d2,
-              kg[6] * d0 + kg[7] * d1 + kg[8] * d2)
-        d0, d1, d2 = f0 - ba0, f1 - ba1, f2 - ba2
-        fh = (ka[0] * d0 + ka[1] * d1 + ka[2] * d2, ka[3] * d0 + ka[4] * d1 + ka[5] * d2,
-              ka[6] * d0 + ka[7] * d1 + ka[8] * d2)
-        u = self._u7
-        u[0], u[1], u[2] = fh
-        u[3], u[4], u[5] = om
+        # corrected sample x_hat = K^-1 (y - b) (flight.imu_model)
+        om = fh = None
+        if self._core is not None:
+            self._core.imu_sample(self._u7, self._k_a_inv, self._k_g_inv, self.b_a, self.b_g,
+                                  w0, w1, w2, f0, f1, f2)
+        else:  # in floats
+            ka, kg = self._kinv_t
+            ba0, ba1, ba2 = self.b_a.tolist()
+            bg0, bg1, bg2 = self.b_g.tolist()
+            d0, d1, d2 = w0 - bg0, w1 - bg1, w2 - bg2
+            om = (kg[0] * d0 + kg[1] * d1 + kg[2] * d2, kg[3] * d0 + kg[4] * d1 + kg[5] * d2,
+                  kg[6] * d0 + kg[7] * d1 + kg[8] * d2)
+            d0, d1, d2 = f0 - ba0, f1 - ba1, f2 - ba2
+            fh = (ka[0] * d0 + ka[1] * d1 + ka[2] * d2, ka[3] * d0 + ka[4] * d1 + ka[5] * d2,
+                  ka[6] * d0 + ka[7] * d1 + ka[8] * d2)
+            u = self._u7
+            u[0], u[1], u[2] = fh
+            u[3], u[4], u[5] = om
         nsub = 1
         if dt > 1.5 * self.dt_nominal_s:
             nsub = int(math.ceil(dt / self.dt_nominal_s))
@@ -549,8 +606,9 @@ class Mekf:
         for _ in range(nsub):
             self._step(h, om, fh)
         self.t_s = t_s
-        p = self._omega_prev
-        p[0], p[1], p[2] = om
+        if om is not None:  # (the compiled step leaves omega_hat in _omega_prev itself)
+            p = self._omega_prev
+            p[0], p[1], p[2] = om
         self._have_prev = True
         if (not (self._st & _REINIT)
                 and self.t_s - self._inv_check_t >= _INVARIANT_CHECK_INTERVAL_S):
@@ -564,6 +622,17 @@ class Mekf:
         ``om``, ``fh``: the corrected rate and specific force as float triples
         (default: read from the work arrays).
         """
+        if self._core is not None:
+            r0, r1, r2 = self._xs[0:3].tolist()
+            gravity.gravity_inertial((r0, r1, r2), self._pole_t, self.gravity_degree,
+                                     out=self._g_eci)
+            self._core.strapdown(self._xs, self.q, self._u7, self._omega_prev, self._g_eci,
+                                 self._a_t, self._dfac, self._acc_eci, h, self._have_prev)
+            if self._st & _REINIT:
+                return
+            self._build_phi(h)
+            self._propagate_covariance(h)
+            return
         if om is None:
             om, fh = self._omega_hat.tolist(), self._f_hat.tolist()
         o0, o1, o2 = om
@@ -593,7 +662,9 @@ class Mekf:
         dx, dy, dz, dw = kern.rotvec_quat(th0, th1, th2)
         q = self.q
         q[0], q[1], q[2], q[3] = kern.quat_mul_unit(dx, dy, dz, dw, qx, qy, qz, qw)
-        self._adq = kern.dcm(dx, dy, dz, dw)
+        d = self._dfac  # attitude rows of the transition factor: A(dq)
+        d[6, 0], d[6, 1], d[6, 2], d[7, 0], d[7, 1], d[7, 2], d[8, 0], d[8, 1], d[8, 2] = (
+            kern.dcm(dx, dy, dz, dw))
 
         # translation in GCRF with zonal gravity at r-
         g = self._g_eci
@@ -605,7 +676,8 @@ class Mekf:
         x = self._xs
         x[0], x[1], x[2] = r0 + v0 * h + a0 * hh, r1 + v1 * h + a1 * hh, r2 + v2 * h + a2 * hh
         x[3], x[4], x[5] = v0 + a0 * h, v1 + a1 * h, v2 + a2 * h
-        self._acc_i = (a0, a1, a2)  # inertial acceleration (m/s^2), for measurement times
+        acc = self._acc_eci  # inertial acceleration (m/s^2), for measurement times
+        acc[0], acc[1], acc[2] = a0, a1, a2
 
         if self._st & _REINIT:
             return
@@ -654,11 +726,13 @@ class Mekf:
             gravity.gravity_gradient(self.r, self._pole, self.gravity_degree, out=self._ggrad)
             self._ggrad_t = self.t_s
             self._build_gravity_block()
-        np.matmul(self._tpl, self._u7, out=self._tpl_out)  # R and X
-        np.matmul(self._a_t, self._rr, out=self._dfac_rv)  # rows r, v of D
-        d = self._dfac
-        d[6, 0], d[6, 1], d[6, 2], d[7, 0], d[7, 1], d[7, 2], d[8, 0], d[8, 1], d[8, 2] = self._adq
-        np.matmul(d, self._xfac, out=self._phi_out)
+        if self._core is not None:  # the same three products in one call
+            self._core.build_phi(self._tpl, self._u7, self._tpl_out, self._a_t, self._dfac,
+                                 self._phi_out)
+        else:
+            np.matmul(self._tpl, self._u7, out=self._tpl_out)  # R and X
+            np.matmul(self._a_t, self._rr, out=self._dfac_rv)  # rows r, v of D
+            np.matmul(self._dfac, self._xfac, out=self._phi_out)
         if self._dense_runs is not None:  # reduced layout: copy the active columns
             for state_cols, dense_cols in self._dense_runs:
                 phi[:, state_cols] = self._phi_dense[:, dense_cols]
@@ -714,7 +788,10 @@ class Mekf:
             qd[6 + i, 6 + i] = aa
 
     def _propagate_covariance(self, h: float) -> None:
-        if self.accumulate:
+        if self.accumulate and self._core is not None:
+            self._core.accumulate(self.phi_top, self._phi_acc, self._q_acc, self._qd)
+            self._acc_pending = True
+        elif self.accumulate:
             # Phi_acc <- Phi_k Phi_acc ; Q_acc <- Phi_dd Q_acc Phi_dd^T + Qd
             phi_dd = self._phi_dd
             np.copyto(phi_dd, self.phi_top[:, :9])  # contiguous: matmul would copy a view
@@ -730,10 +807,15 @@ class Mekf:
     def _apply_transition(self, phi_top: np.ndarray, qd: np.ndarray) -> None:
         """``P <- Phi P Phi^T + Q`` for ``Phi = [[phi_top], [0, I]]``, Q in the 9x9 block.
 
-        Five numpy calls. The 9 x 9 block is left with rounding-level asymmetry
-        (one product order); P is symmetrised before the first gain of a step
-        and by the 10 Hz invariant check (:meth:`_symmetrize_covariance`).
+        Compiled: one call (:func:`flight._mekf_core.transition`, exactly
+        symmetric). numpy: five calls; the 9 x 9 block is left with
+        rounding-level asymmetry (one product order); P is symmetrised before
+        the first gain of a step and by the 10 Hz invariant check
+        (:meth:`_symmetrize_covariance`).
         """
+        if self._core is not None:
+            self._core.transition(self.P, phi_top, qd, self._t9n)
+            return
         t = self._t9n
         np.matmul(phi_top, self.P, out=t)  # (Phi P)_top
         np.matmul(t, phi_top.T, out=self._t99)
@@ -743,6 +825,9 @@ class Mekf:
 
     def _symmetrize_covariance(self) -> None:
         """``P <- (P + P^T) / 2`` in place (no allocation)."""
+        if self._core is not None:
+            self._core.symmetrize(self.P)
+            return
         np.copyto(self._nn2, self.P.T)
         np.add(self.P, self._nn2, out=self.P)
         np.multiply(self.P, 0.5, out=self.P)
@@ -816,32 +901,39 @@ class Mekf:
                 self._declare_divergence()
                 self._reject(kind, Reject.INVALID)
                 return False
+        st = self.stats[kind]
+        thr = st.threshold[m]
+        if self._core is not None:  # gate, gain and Joseph form in one call
+            nis = self._core.fuse(p, h, self._r_meas[i], y, thr, not (self._st & _REINIT),
+                                  ct, s, s_inv, kt, self._dx, st.innovation, st.sigma)
+            if nis != nis:  # S not positive definite or not finite
+                self._reject(kind, Reject.INVALID)
+                return False
+            st.dim = m
+            st.nis = nis
+            st.t_s = t_s
+            st.test_ratio = nis / thr
+            if not (nis <= thr):
+                self._reject(kind, Reject.GATE)
+                return False
+            if self._st & _REINIT:
+                return False
+            return self._accepted(kind, st)
         np.matmul(h, p, out=ct)  # C^T = H P
         np.matmul(ct, h.T, out=s)  # H P H^T
         np.add(s, self._r_meas[i], out=s)
-        sl = s.tolist()
-        inv = kern.inverse_spd(sl, m)
+        inv = kern.inverse_spd(s.tolist(), m)
         if inv is None:
             self._reject(kind, Reject.INVALID)
             return False
         yl = y.tolist()
-        st = self.stats[kind]
-        innov, sig = st.innovation, st.sigma
         nis = 0.0
         for a in range(m):
             acc = 0.0
             for b in range(m):
                 acc += inv[a * m + b] * yl[b]
             nis += yl[a] * acc
-            innov[a] = yl[a]
-            sig[a] = math.sqrt(max(sl[a][a], 0.0))
-        for a in range(m, 3):
-            innov[a] = sig[a] = 0.0
-        st.dim = m
-        st.nis = nis
-        st.t_s = t_s
-        thr = st.threshold[m]
-        st.test_ratio = nis / thr
+        self._innovation_stats(st, m, t_s, nis, thr, y, s)
         if not (nis <= thr):  # also catches NaN
             self._reject(kind, Reject.GATE)
             return False
@@ -863,6 +955,27 @@ class Mekf:
         np.negative(kt, out=self._vt_bot[i])
         np.matmul(self._vt_t[i], self._ut[i], out=self._nn)
         np.add(p, self._nn, out=p)
+        return self._accepted(kind, st)
+
+    @staticmethod
+    def _innovation_stats(st: InnovationStats, m: int, t_s: float, nis: float, thr: float,
+                          y: np.ndarray, s: np.ndarray) -> None:
+        """Record an innovation that reached the gate (values, sigmas, NIS, test ratio)."""
+        innov, sig = st.innovation, st.sigma
+        yl = y.tolist()
+        sl = s.tolist()
+        for a in range(m):
+            innov[a] = yl[a]
+            sig[a] = math.sqrt(max(sl[a][a], 0.0))
+        for a in range(m, 3):
+            innov[a] = sig[a] = 0.0
+        st.dim = m
+        st.nis = nis
+        st.t_s = t_s
+        st.test_ratio = nis / thr
+
+    def _accepted(self, kind: Meas, st: InnovationStats) -> bool:
+        """Apply the correction ``_dx`` of an accepted update and clear its rejection bit."""
         self._apply_correction()
         st.accepted += 1
         st.consecutive_gate = 0
@@ -881,6 +994,11 @@ class Mekf:
         ``P_att,* <- G P_att,*``, ``P_*,att <- P_*,att G^T`` with
         ``G = I - [dalpha_hat/2 x]``.
         """
+        if self._core is not None:  # the same in one call
+            self._core.correct(self._xs, self._dx, self.q, self.P, 6)
+            if self._imu_sk:
+                self._imu_dirty = True
+            return
         dx = self._dx
         x = self._xs
         np.add(x, dx, out=x)  # r, v and every estimated block (att slot: scratch)
@@ -917,7 +1035,7 @@ class Mekf:
         r0, r1, r2, v0, v1, v2 = self._xs[0:6].tolist()
         lag = self.t_s - t_s
         if lag > 0.0:
-            a0, a1, a2 = self._acc_i
+            a0, a1, a2 = self._acc_eci.tolist()
             hl = 0.5 * lag * lag
             r0, r1, r2 = r0 - v0 * lag + a0 * hl, r1 - v1 * lag + a1 * hl, r2 - v2 * lag + a2 * hl
             v0, v1, v2 = v0 - a0 * lag, v1 - a1 * lag, v2 - a2 * lag
@@ -942,6 +1060,13 @@ class Mekf:
         self._update_earth(t_s)
         if self._reinit_take(0, r_ecef_m, t_s):
             return True
+        h = self._h[2] = self._h_kind[Meas.POSITION]
+        if self._core is not None:  # prediction, innovation, H and R in one call
+            self._core.gps_position_model(
+                self._xs, self._acc_eci, self.t_s - t_s, self.eo.ecef_to_gcrf, self.q,
+                self.lever_arm_body_m, self._has_lever_arm, self._i_bp, h, self._y[2],
+                self._r_meas[2], sig, x0, x1, x2)
+            return self._fuse(Meas.POSITION, 3, t_s)
         rot = self.eo.ecef_to_gcrf
         p0, p1, p2, _, _, _, lag = self._rv_at(t_s)
         if self._has_lever_arm:
@@ -958,7 +1083,6 @@ class Mekf:
             e0, e1, e2 = e0 + b0, e1 + b1, e2 + b2
         y = self._y[2]
         y[0], y[1], y[2] = x0 - e0, x1 - e1, x2 - e2
-        h = self._h[2] = self._h_kind[Meas.POSITION]
         np.copyto(h[:, 0:3], rot.T)
         np.multiply(rot.T, -lag, out=h[:, 3:6])  # r(t_s) = r - v lag
         if self._has_lever_arm:  # d/d dalpha of R^T A_true^T l = -R^T A^T [l x]
@@ -992,6 +1116,16 @@ class Mekf:
         self._update_earth(t_s)
         if self._reinit_take(1, v_ecef_m_s, t_s):
             return True
+        h3 = self._h_kind[Meas.VELOCITY]
+        y3 = self._y[2]
+        if self._core is not None:  # prediction, innovation, H and R in one call
+            self._core.gps_velocity_model(
+                self._xs, self._acc_eci, self.t_s - t_s, self.eo.ecef_to_gcrf, self._omega_e,
+                self._neg_rt_wx, False, self._i_bv, h3, y3, self._r_meas[2], sig, z0, z1, z2)
+            if not horizontal_only:
+                self._h[2] = h3
+                return self._fuse(Meas.VELOCITY, 3, t_s)
+            return self._fuse_horizontal_velocity(h3, y3, sig, t_s)
         rot = self.eo.ecef_to_gcrf
         # v_rel = v - omega x r, then R^T v_rel (+ b_v), in floats
         w0, w1, w2 = self._omega_e.tolist()
@@ -1004,16 +1138,19 @@ class Mekf:
         if self.active["b_v"]:
             b0, b1, b2 = self.b_v.tolist()
             e0, e1, e2 = e0 + b0, e1 + b1, e2 + b2
-        h3 = self._h_kind[Meas.VELOCITY]
         np.copyto(h3[:, 3:6], rot.T)
         np.copyto(h3[:, 0:3], self._neg_rt_wx)
-        y3 = self._y[2]
         y3[0], y3[1], y3[2] = z0 - e0, z1 - e1, z2 - e2
         if not horizontal_only:
             self._h[2] = h3
             _diag_fill(self._r_meas[2], sig)
             return self._fuse(Meas.VELOCITY, 3, t_s)
-        # project on North, East at the estimated position
+        return self._fuse_horizontal_velocity(h3, y3, sig, t_s)
+
+    def _fuse_horizontal_velocity(self, h3: np.ndarray, y3: np.ndarray, sig: float,
+                                  t_s: float) -> bool:
+        """Project the 3-row ECEF velocity model on local North and East and fuse it."""
+        rot = self.eo.ecef_to_gcrf
         np.matmul(rot.T, self.r, out=self._r_ecef)
         lat, lon, _ = frames.ecef_to_geodetic_scalar(self._r_ecef[0], self._r_ecef[1],
                                                      self._r_ecef[2])
@@ -1051,7 +1188,10 @@ class Mekf:
         ``H_dalpha = I``. ``cov_rad2``: 3x3 measurement covariance (e.g. from
         TRIAD), default ``quaternion_rad^2 I`` from config.
         """
-        q0, q1, q2, q3 = q_meas[0], q_meas[1], q_meas[2], q_meas[3]
+        if type(q_meas) is np.ndarray and q_meas.shape == (4,):
+            q0, q1, q2, q3 = q_meas.tolist()  # floats: numpy scalars are slow here
+        else:
+            q0, q1, q2, q3 = float(q_meas[0]), float(q_meas[1]), float(q_meas[2]), float(q_meas[3])
         nq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         finite = math.isfinite(nq) and abs(nq - 1.0) < 1e-3
         if cov_rad2 is not None:
@@ -1063,8 +1203,8 @@ class Mekf:
             return False
         self._flush()
         qi = self._q_meas_i
-        qi[0], qi[1], qi[2], qi[3] = q0, q1, q2, q3
-        quat.normalize(qi, out=qi)
+        e = 1.0 / math.sqrt(nq)  # |q| within 1e-3 of 1 (checked above)
+        qi[0], qi[1], qi[2], qi[3] = q0 * e, q1 * e, q2 * e, q3 * e
         if frame == "ned":
             self._update_earth(t_s)
             rot = self.eo.ecef_to_gcrf
@@ -1084,12 +1224,22 @@ class Mekf:
             quat.multiply(qi, self._q_ned_eci, out=qi)
         if self._reinit_take(2, qi, t_s):
             return True
+        ia = self.index["att"].start
+        use_b = self.active["b_q"]
+        rm = self._r_meas[2]
+        h = self._h[2] = self._h_kind[Meas.QUATERNION]
+        if cov_rad2 is not None:
+            for a in range(3):
+                for b in range(3):
+                    rm[a, b] = 0.5 * (cov_rad2[a][b] + cov_rad2[b][a])
+        if self._core is not None:  # prediction, innovation, H and J R J^T in one call
+            self._core.quaternion_model(self.q, self.b_q, qi, h, ia,
+                                        self.index["b_q"].start if use_b else -1, self._y[2],
+                                        rm, self.r_quat_var if cov_rad2 is None else -1.0)
+            return self._fuse(Meas.QUATERNION, 3, t_s)
         # prediction h = exp(b_q) (x) q ; innovation y = log(q_meas (x) h^-1), in floats
         mx, my, mz, mw = qi.tolist()
         hx, hy, hz, hw = self.q.tolist()
-        h = self._h[2] = self._h_kind[Meas.QUATERNION]
-        ia = self.index["att"].start
-        use_b = self.active["b_q"]
         if use_b:
             b0, b1, b2 = self.b_q.tolist()
             ex, ey, ez, ew = kern.rotvec_quat(b0, b1, b2)
@@ -1107,13 +1257,8 @@ class Mekf:
                     h[r, ia + c] = 1.0 if r == c else 0.0
         y = self._y[2]
         quat.to_rotvec(kern.quat_mul_unit(mx, my, mz, mw, -hx, -hy, -hz, hw), out=y)
-        rm = self._r_meas[2]
         if cov_rad2 is None:
             _diag_fill(rm, self.r_quat_var)
-        else:
-            for a in range(3):
-                for b in range(3):
-                    rm[a, b] = 0.5 * (cov_rad2[a][b] + cov_rad2[b][a])
         if use_b:  # R <- J R J^T (the noise is composed like the bias)
             jr = self._jr33
             for a in range(3):
@@ -1134,8 +1279,8 @@ class Mekf:
         2-row innovation is ``E u_body`` and ``H = E [h x]`` on dalpha
         (``A_true u = A u + [(A u) x] dalpha``). Inputs are normalised here.
         """
-        b0, b1, b2 = u_body[0], u_body[1], u_body[2]
-        r0, r1, r2 = u_ref_eci[0], u_ref_eci[1], u_ref_eci[2]
+        b0, b1, b2 = _floats3(u_body)
+        r0, r1, r2 = _floats3(u_ref_eci)
         nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
         nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
         ok = math.isfinite(nb + nr + sigma_rad) and sigma_rad > 0.0
@@ -1145,6 +1290,11 @@ class Mekf:
             self._reject(Meas.VECTOR, Reject.GEOMETRY)
             return False
         self._flush()
+        if self._core is not None:  # prediction, tangent basis, innovation, H, R in one call
+            self._core.vector_model(self.q, self._h[1], self.index["att"].start, self._y[1],
+                                    self._r_meas[1], self._proj, sigma_rad * sigma_rad,
+                                    b0, b1, b2, r0, r1, r2)
+            return self._fuse(Meas.VECTOR, 2, t_s)
         u = self._u
         u[0], u[1], u[2] = r0 / nr, r1 / nr, r2 / nr
         hp = self._pred
@@ -1218,10 +1368,12 @@ class Mekf:
 
         States with exactly zero prior variance (perfectly known) and zero
         variance are left out (their row and column are replaced by the
-        identity's). LAPACK through :func:`flight.mekf_kernels.cholesky_into`
-        (about 8 us at n = 42); a column-by-column Python factorisation where
-        that is unavailable.
+        identity's). Compiled: :func:`flight._mekf_core.cholesky_ok`. numpy
+        backend: LAPACK through :func:`flight.mekf_kernels.cholesky_into`; a
+        column-by-column Python factorisation where that is unavailable.
         """
+        if self._core is not None:
+            return self._core.cholesky_ok(self.P, self._chol, self._zero_prior_mask)
         p = self.P
         if self._zero_prior:
             w = self._chol_in
@@ -1378,6 +1530,7 @@ class Mekf:
         self._acc_pending = False
         self._refresh_imu_correction()
         self._earth_t = math.nan
+        self._earth_slow = -1
         self._update_earth(self.t_s)  # slow precession-nutation part: recomputed now
         for k in self._STATE_TIMES:
             setattr(self, k, float(st[k]))
@@ -1394,6 +1547,7 @@ class Mekf:
         twin.restore_state(self.state())
         twin.eo = copy.deepcopy(self.eo, memo)  # same slow-part epoch: bit-identical
         twin._earth_t = math.nan
+        twin._earth_slow = -1
         twin._update_earth(twin.t_s)
         for kind in Meas:
             a, b = self.stats[kind], twin.stats[kind]

@@ -49,6 +49,9 @@ SCHEMA: dict[str, Any] = {
         "lever_arm_body_m": Field(list, [0.0, 0.0, 0.0], length=3, unit="m"),
         "max_gap_s": Field(float, 1.0, check=positive, unit="s"),
         "max_latency_s": Field(float, 0.5, check=positive, unit="s"),
+        "kernels": Field(str, "auto", check=one_of("auto", "compiled", "numpy"),
+                         doc="hot-path backend: the compiled flight._mekf_core ('compiled'; "
+                             "'auto' uses it when built) or the numpy reference ('numpy')"),
         "max_consecutive_rejections": Field(int, 25, check=positive,
                                             doc="GPS position gate rejections in a row after "
                                                 "which the filter re-initialises"),

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from flight import frames, gravity, quat
-from flight.mekf import Meas, Mekf, MekfStatus, Reject
+from flight.mekf import HAVE_COMPILED_CORE, Meas, Mekf, MekfStatus, Reject
 from flight.mekf_config import BLOCK_NAMES
 from tests.alloc import measure
 from tests.mekf_truth import OMEGA_E, Truth, circular_orbit, error_state, run
@@ -369,10 +369,13 @@ def test_monte_carlo_nees_is_consistent():
 # ----------------------------------------------------------------- allocation
 
 
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
 @pytest.mark.parametrize("mode", ["per_sample", "accumulated"])
-def test_steady_state_cycle_allocates_nothing(mode):
+def test_steady_state_cycle_allocates_nothing(mode, kernels):
     """1000 cycles of propagate + every update kind allocate no arrays (issue 5)."""
-    m = _filter(filter__covariance_mode=mode)
+    if kernels == "compiled" and not HAVE_COMPILED_CORE:
+        pytest.skip("flight._mekf_core not built")
+    m = _filter(filter__covariance_mode=mode, filter__kernels=kernels)
     truth = Truth(m, np.random.default_rng(5), noise=False)
     run(m, truth, duration_s=1.0, imu_hz=100.0)
     w, f = truth.imu(0.01)

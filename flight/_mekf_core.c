@@ -1,0 +1,1333 @@
+/* flight._mekf_core: the compiled hot path of the halfsat MEKF (flight/mekf.py).
+ *
+ * Why this exists: at 42 error states one filter cycle is ~40k multiply-adds,
+ * a few microseconds of arithmetic, but in CPython + numpy each call costs
+ * ~1 us whatever its size, and the numpy formulation of a cycle needs ~60 of
+ * them (docs/mekf.md, bench/mekf.py). These kernels do the same arithmetic,
+ * in the same order of operations where that matters, on the filter's own
+ * preallocated numpy arrays (buffer protocol, no numpy C API, nothing
+ * allocated): one call per strapdown step, one per covariance transition,
+ * one per measurement update.
+ *
+ * Each kernel has a reference implementation in numpy in flight/mekf.py (the
+ * "numpy" backend, used when this module is not built); tests/test_mekf_core.py
+ * checks every kernel against it and against independent formulas, and runs
+ * the filter on both backends.
+ *
+ * Conventions (flight/quat.py): JPL quaternions [x, y, z, w], A(q) maps
+ * inertial to body, A(p (x) q) = A(p) A(q). Matrices are float64; any
+ * strides are accepted, P must be C-contiguous and square.
+ *
+ * Every kernel validates shapes and raises ValueError/TypeError on misuse
+ * (a programming error); numerical trouble (non-finite values, a matrix that
+ * is not positive definite) is reported through the return value, never by
+ * raising, so the filter's integrity logic decides what to do.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ arrays */
+
+typedef struct {
+    double *p;
+    Py_ssize_t n0, n1; /* shape (n1 = 1 for vectors) */
+    Py_ssize_t s0, s1; /* strides in elements */
+    Py_buffer view;
+    int held;
+} Arr;
+
+#define AT(a, i, j) ((a).p[(i) * (a).s0 + (j) * (a).s1])
+#define AV(a, i) ((a).p[(i) * (a).s0])
+
+/* Acquire a float64 buffer of ndim 1 or 2 with the given shape (-1: any). */
+static int arr_get(PyObject *o, Arr *a, int ndim, Py_ssize_t n0, Py_ssize_t n1,
+                   int writable, const char *name)
+{
+    int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    a->held = 0;
+    if (PyObject_GetBuffer(o, &a->view, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a %sfloat64 array", name,
+                     writable ? "writeable " : "");
+        return -1;
+    }
+    a->held = 1;
+    Py_buffer *v = &a->view;
+    if (v->itemsize != 8 || v->format == NULL || strcmp(v->format, "d") != 0
+        || v->ndim != ndim) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a %d-d float64 array", name, ndim);
+        return -1;
+    }
+    a->p = (double *)v->buf;
+    a->n0 = v->shape[0];
+    a->s0 = v->strides[0] / 8;
+    a->n1 = ndim == 2 ? v->shape[1] : 1;
+    a->s1 = ndim == 2 ? v->strides[1] / 8 : 0;
+    if (v->strides[0] % 8 || (ndim == 2 && v->strides[1] % 8)) {
+        PyErr_Format(PyExc_ValueError, "%s: strides not a multiple of 8", name);
+        return -1;
+    }
+    if ((n0 >= 0 && a->n0 != n0) || (ndim == 2 && n1 >= 0 && a->n1 != n1)) {
+        PyErr_Format(PyExc_ValueError, "%s: shape (%zd, %zd), expected (%zd, %zd)", name,
+                     a->n0, a->n1, n0, n1);
+        return -1;
+    }
+    return 0;
+}
+
+static void arr_release(Arr *a, int count)
+{
+    for (int i = 0; i < count; i++)
+        if (a[i].held) {
+            PyBuffer_Release(&a[i].view);
+            a[i].held = 0;
+        }
+}
+
+static int square_contiguous(Arr *a, const char *name)
+{
+    if (a->n0 != a->n1 || a->s1 != 1 || a->s0 != a->n1) {
+        PyErr_Format(PyExc_ValueError, "%s: expected a C-contiguous square matrix", name);
+        return -1;
+    }
+    return 0;
+}
+
+static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *fn)
+{
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", fn, want, nargs);
+        return -1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ scalar kernels
+ * The same formulas as flight/mekf_kernels.py (dcm, rotvec_quat, quat_mul_unit). */
+
+static void dcm(const double q[4], double a[9])
+{
+    double x = q[0], y = q[1], z = q[2], w = q[3];
+    double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
+    double wx = w * x, wy = w * y, wz = w * z;
+    a[0] = 1.0 - 2.0 * (yy + zz); a[1] = 2.0 * (xy + wz); a[2] = 2.0 * (xz - wy);
+    a[3] = 2.0 * (xy - wz); a[4] = 1.0 - 2.0 * (xx + zz); a[5] = 2.0 * (yz + wx);
+    a[6] = 2.0 * (xz + wy); a[7] = 2.0 * (yz - wx); a[8] = 1.0 - 2.0 * (xx + yy);
+}
+
+static void rotvec_quat(double tx, double ty, double tz, double q[4])
+{
+    double t2 = tx * tx + ty * ty + tz * tz;
+    if (!(t2 < INFINITY)) {
+        q[0] = q[1] = q[2] = q[3] = NAN;
+        return;
+    }
+    double t = sqrt(t2);
+    double s = t < 1e-6 ? 0.5 - t2 / 48.0 : sin(0.5 * t) / t;
+    q[0] = s * tx; q[1] = s * ty; q[2] = s * tz; q[3] = cos(0.5 * t);
+}
+
+static void quat_mul_unit(const double p[4], const double q[4], double out[4])
+{
+    double x = p[3] * q[0] + q[3] * p[0] - (p[1] * q[2] - p[2] * q[1]);
+    double y = p[3] * q[1] + q[3] * p[1] - (p[2] * q[0] - p[0] * q[2]);
+    double z = p[3] * q[2] + q[3] * p[2] - (p[0] * q[1] - p[1] * q[0]);
+    double w = p[3] * q[3] - (p[0] * q[0] + p[1] * q[1] + p[2] * q[2]);
+    double n = sqrt(x * x + y * y + z * z + w * w);
+    if (n > 0.0 && isfinite(n)) {
+        double inv = 1.0 / n;
+        x *= inv; y *= inv; z *= inv; w *= inv;
+    }
+    out[0] = x; out[1] = y; out[2] = z; out[3] = w;
+}
+
+/* ------------------------------------------------------------------ strapdown */
+
+PyDoc_STRVAR(strapdown_doc,
+"strapdown(xs, q, u7, omega_prev, g_eci, a_t, dfac, acc, h, have_prev)\n"
+"\n"
+"One strapdown step of length h (s), in place: the same formulas as the numpy\n"
+"backend of Mekf._step. u7 = [f_hat (m/s^2), omega_hat (rad/s), 1] (body);\n"
+"theta is the trapezoidal rate over the step when have_prev, else omega h;\n"
+"q <- normalize(q(theta) (x) q) (JPL); specific force rotated at mid-step,\n"
+"A(q_mid)^T f ~ A^T (f + theta/2 x f); r, v in GCRF with the gravity g_eci\n"
+"(m/s^2) evaluated by the caller at r-. Writes a_t = A(q-)^T, the attitude\n"
+"block A(dq) into dfac[6:9, 0:3], the inertial acceleration into acc and\n"
+"omega_hat into omega_prev (for the next step's trapezoid).");
+
+static PyObject *py_strapdown(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[8] = {0};
+    enum { XS, Q, U7, WP, G, ATR, DF, ACC };
+    if (check_nargs(nargs, 10, "strapdown") < 0)
+        return NULL;
+    double h = PyFloat_AsDouble(args[8]);
+    int have_prev = PyObject_IsTrue(args[9]);
+    if ((h == -1.0 && PyErr_Occurred()) || have_prev < 0)
+        return NULL;
+    if (arr_get(args[0], &a[XS], 1, -1, 1, 1, "xs") < 0 || a[XS].n0 < 6
+        || arr_get(args[1], &a[Q], 1, 4, 1, 1, "q") < 0
+        || arr_get(args[2], &a[U7], 1, 7, 1, 0, "u7") < 0
+        || arr_get(args[3], &a[WP], 1, 3, 1, 1, "omega_prev") < 0
+        || arr_get(args[4], &a[G], 1, 3, 1, 0, "g_eci") < 0
+        || arr_get(args[5], &a[ATR], 2, 3, 3, 1, "a_t") < 0
+        || arr_get(args[6], &a[DF], 2, 9, 9, 1, "dfac") < 0
+        || arr_get(args[7], &a[ACC], 1, 3, 1, 1, "acc") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "xs: expected at least 6 elements");
+        arr_release(a, 8);
+        return NULL;
+    }
+    double f[3], om[3], th[3], qm[4], A[9];
+    for (int i = 0; i < 3; i++) {
+        f[i] = AV(a[U7], i);
+        om[i] = AV(a[U7], 3 + i);
+    }
+    for (int i = 0; i < 3; i++)
+        th[i] = have_prev ? 0.5 * (om[i] + AV(a[WP], i)) * h : om[i] * h;
+    for (int i = 0; i < 4; i++)
+        qm[i] = AV(a[Q], i);
+    dcm(qm, A); /* A(q-) */
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(a[ATR], i, j) = A[3 * j + i];
+    /* specific force at mid-step, inertial */
+    double t0 = 0.5 * th[0], t1 = 0.5 * th[1], t2 = 0.5 * th[2];
+    double fm0 = f[0] + (t1 * f[2] - t2 * f[1]);
+    double fm1 = f[1] + (t2 * f[0] - t0 * f[2]);
+    double fm2 = f[2] + (t0 * f[1] - t1 * f[0]);
+    double fi0 = A[0] * fm0 + A[3] * fm1 + A[6] * fm2;
+    double fi1 = A[1] * fm0 + A[4] * fm1 + A[7] * fm2;
+    double fi2 = A[2] * fm0 + A[5] * fm1 + A[8] * fm2;
+    /* attitude */
+    double dq[4], qp[4], adq[9];
+    rotvec_quat(th[0], th[1], th[2], dq);
+    quat_mul_unit(dq, qm, qp);
+    for (int i = 0; i < 4; i++)
+        AV(a[Q], i) = qp[i];
+    dcm(dq, adq);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(a[DF], 6 + i, j) = adq[3 * i + j];
+    /* translation */
+    double acc[3] = {fi0 + AV(a[G], 0), fi1 + AV(a[G], 1), fi2 + AV(a[G], 2)};
+    double hh = 0.5 * h * h;
+    for (int i = 0; i < 3; i++) {
+        double r = AV(a[XS], i), v = AV(a[XS], 3 + i);
+        AV(a[XS], i) = r + v * h + acc[i] * hh;
+        AV(a[XS], 3 + i) = v + acc[i] * h;
+        AV(a[ACC], i) = acc[i];
+        AV(a[WP], i) = om[i]; /* the rate of this sample, for the next trapezoid */
+    }
+    arr_release(a, 8);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(imu_sample_doc,
+"imu_sample(u7, k_a_inv, k_g_inv, b_a, b_g, w0, w1, w2, f0, f1, f2)\n"
+"\n"
+"Corrected IMU sample (flight.imu_model): u7[0:3] = K_a^-1 (f - b_a) (m/s^2),\n"
+"u7[3:6] = K_g^-1 (w - b_g) (rad/s), from the raw gyro w and accelerometer f.");
+
+static PyObject *py_imu_sample(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[5] = {0};
+    if (check_nargs(nargs, 11, "imu_sample") < 0)
+        return NULL;
+    double y[6];
+    for (int i = 0; i < 6; i++)
+        y[i] = PyFloat_AsDouble(args[5 + i]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[0], &a[0], 1, 7, 1, 1, "u7") < 0
+        || arr_get(args[1], &a[1], 2, 3, 3, 0, "k_a_inv") < 0
+        || arr_get(args[2], &a[2], 2, 3, 3, 0, "k_g_inv") < 0
+        || arr_get(args[3], &a[3], 1, 3, 1, 0, "b_a") < 0
+        || arr_get(args[4], &a[4], 1, 3, 1, 0, "b_g") < 0) {
+        arr_release(a, 5);
+        return NULL;
+    }
+    double df[3], dw[3];
+    for (int i = 0; i < 3; i++) {
+        dw[i] = y[i] - AV(a[4], i);
+        df[i] = y[3 + i] - AV(a[3], i);
+    }
+    for (int i = 0; i < 3; i++) {
+        AV(a[0], i) = AT(a[1], i, 0) * df[0] + AT(a[1], i, 1) * df[1] + AT(a[1], i, 2) * df[2];
+        AV(a[0], 3 + i) = AT(a[2], i, 0) * dw[0] + AT(a[2], i, 1) * dw[1]
+                          + AT(a[2], i, 2) * dw[2];
+    }
+    arr_release(a, 5);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ transition factor */
+
+PyDoc_STRVAR(build_phi_doc,
+"build_phi(tpl, u7, tpl_out, a_t, dfac, phi_out)\n"
+"\n"
+"The attitude and IMU columns of Phi_top as in Mekf._build_phi: tpl_out = tpl u7\n"
+"(378); rows 0..5 of the factor D are A^T R with R = tpl_out[:54] as (2, 3, 9);\n"
+"phi_out (9 x 36, any strides) = D X with X = tpl_out[54:] as (9, 36). Rows\n"
+"6..8 of D (A(dq), 0, -h I) are left as the caller set them.");
+
+static PyObject *py_build_phi(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[6] = {0};
+    enum { TPL, U7, TO, ATR, DF, PO };
+    if (check_nargs(nargs, 6, "build_phi") < 0)
+        return NULL;
+    if (arr_get(args[0], &a[TPL], 2, 378, 7, 0, "tpl") < 0
+        || arr_get(args[1], &a[U7], 1, 7, 1, 0, "u7") < 0
+        || arr_get(args[2], &a[TO], 1, 378, 1, 1, "tpl_out") < 0
+        || arr_get(args[3], &a[ATR], 2, 3, 3, 0, "a_t") < 0
+        || arr_get(args[4], &a[DF], 2, 9, 9, 1, "dfac") < 0
+        || arr_get(args[5], &a[PO], 2, 9, 36, 1, "phi_out") < 0) {
+        arr_release(a, 6);
+        return NULL;
+    }
+    double u[7];
+    for (int k = 0; k < 7; k++)
+        u[k] = AV(a[U7], k);
+    for (Py_ssize_t i = 0; i < 378; i++) {
+        double s = 0.0;
+        for (int k = 0; k < 7; k++)
+            s += AT(a[TPL], i, k) * u[k];
+        AV(a[TO], i) = s;
+    }
+    const double *rr = a[TO].p; /* contiguous checked below via stride */
+    if (a[TO].s0 != 1) {
+        PyErr_SetString(PyExc_ValueError, "tpl_out: expected a contiguous vector");
+        arr_release(a, 6);
+        return NULL;
+    }
+    for (int rb = 0; rb < 2; rb++)
+        for (int i = 0; i < 3; i++)
+            for (int c = 0; c < 9; c++) {
+                double s = 0.0;
+                for (int k = 0; k < 3; k++)
+                    s += AT(a[ATR], i, k) * rr[27 * rb + 9 * k + c];
+                AT(a[DF], 3 * rb + i, c) = s;
+            }
+    const double *x = rr + 54; /* 9 x 36, row-major */
+    for (int i = 0; i < 9; i++)
+        for (int j = 0; j < 36; j++) {
+            double s = 0.0;
+            for (int k = 0; k < 9; k++)
+                s += AT(a[DF], i, k) * x[36 * k + j];
+            AT(a[PO], i, j) = s;
+        }
+    arr_release(a, 6);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ covariance transition */
+
+PyDoc_STRVAR(transition_doc,
+"transition(P, phi_top, qd, t9n)\n"
+"\n"
+"P <- Phi P Phi^T + Q for Phi = [[phi_top], [0, I]] (phi_top 9 x n) and Q\n"
+"non-zero only in its leading 9 x 9 block qd: T = phi_top P (into t9n),\n"
+"P_dd = T phi_top^T + qd, P_dc = T[:, 9:], P_cd = P_dc^T; P_cc is untouched.\n"
+"Columns of phi_top that are zero in every row are skipped (the measurement-\n"
+"bias blocks). The result is exactly symmetric.");
+
+static PyObject *py_transition(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[4] = {0};
+    enum { P, PHI, QD, T };
+    if (check_nargs(nargs, 4, "transition") < 0)
+        return NULL;
+    if (arr_get(args[0], &a[P], 2, -1, -1, 1, "P") < 0 || square_contiguous(&a[P], "P") < 0
+        || arr_get(args[1], &a[PHI], 2, 9, a[P].n0, 0, "phi_top") < 0
+        || arr_get(args[2], &a[QD], 2, 9, 9, 0, "qd") < 0
+        || arr_get(args[3], &a[T], 2, 9, a[P].n0, 1, "t9n") < 0) {
+        arr_release(a, 4);
+        return NULL;
+    }
+    const Py_ssize_t n = a[P].n0;
+    if (n < 9 || n > 64) {
+        PyErr_SetString(PyExc_ValueError, "transition: n must be 9..64");
+        arr_release(a, 4);
+        return NULL;
+    }
+    double *p = a[P].p;
+    int cols[64];
+    int nc = 0;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        int nz = 0;
+        for (int i = 0; i < 9 && !nz; i++)
+            nz = AT(a[PHI], i, k) != 0.0;
+        if (nz)
+            cols[nc++] = (int)k;
+    }
+    /* T = phi_top P, skipping zero columns of phi_top (rows of P) */
+    double t[9][64], phi[9][64];
+    for (int i = 0; i < 9; i++)
+        for (int c = 0; c < nc; c++)
+            phi[i][c] = AT(a[PHI], i, cols[c]);
+    for (int i = 0; i < 9; i++) {
+        double *ti = t[i];
+        for (Py_ssize_t j = 0; j < n; j++)
+            ti[j] = 0.0;
+        for (int c = 0; c < nc; c++) {
+            double f = phi[i][c];
+            if (f == 0.0)
+                continue;
+            const double *prow = p + cols[c] * n;
+            for (Py_ssize_t j = 0; j < n; j++)
+                ti[j] += f * prow[j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(a[T], i, j) = ti[j];
+    }
+    /* P_dd = T phi_top^T + qd (upper triangle, mirrored) */
+    for (int i = 0; i < 9; i++)
+        for (int j = i; j < 9; j++) {
+            double s = 0.0;
+            for (int c = 0; c < nc; c++)
+                s += t[i][cols[c]] * phi[j][c];
+            s += 0.5 * (AT(a[QD], i, j) + AT(a[QD], j, i));
+            p[i * n + j] = s;
+            p[j * n + i] = s;
+        }
+    for (int i = 0; i < 9; i++)
+        for (Py_ssize_t j = 9; j < n; j++) {
+            double v = t[i][j];
+            p[i * n + j] = v;
+            p[j * n + i] = v;
+        }
+    arr_release(a, 4);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(accumulate_doc,
+"accumulate(phi_top, phi_acc, q_acc, qd)\n"
+"\n"
+"The accumulated covariance mode of Mekf._propagate_covariance: with\n"
+"Phi_k = [[phi_top], [0, I]] and the running product Phi_acc = [[phi_acc], [0, I]],\n"
+"phi_acc <- phi_top[:, :9] phi_acc + [0 | phi_top[:, 9:]] and\n"
+"q_acc <- Phi_dd q_acc Phi_dd^T + qd (Phi_dd = phi_top[:, :9]; result symmetric).");
+
+static PyObject *py_accumulate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[4] = {0};
+    enum { PHI, ACC, QA, QD };
+    if (check_nargs(nargs, 4, "accumulate") < 0)
+        return NULL;
+    if (arr_get(args[0], &a[PHI], 2, 9, -1, 0, "phi_top") < 0
+        || arr_get(args[1], &a[ACC], 2, 9, a[PHI].n1, 1, "phi_acc") < 0
+        || arr_get(args[2], &a[QA], 2, 9, 9, 1, "q_acc") < 0
+        || arr_get(args[3], &a[QD], 2, 9, 9, 0, "qd") < 0) {
+        arr_release(a, 4);
+        return NULL;
+    }
+    const Py_ssize_t n = a[PHI].n1;
+    if (n < 9 || n > 64) {
+        PyErr_SetString(PyExc_ValueError, "accumulate: n must be 9..64");
+        arr_release(a, 4);
+        return NULL;
+    }
+    double dd[9][9], acc[9][64], q[9][9], t[9][9];
+    for (int i = 0; i < 9; i++)
+        for (int k = 0; k < 9; k++) {
+            dd[i][k] = AT(a[PHI], i, k);
+            q[i][k] = AT(a[QA], i, k);
+        }
+    for (int k = 0; k < 9; k++)
+        for (Py_ssize_t j = 0; j < n; j++)
+            acc[k][j] = AT(a[ACC], k, j);
+    for (int i = 0; i < 9; i++) {
+        double row[64];
+        for (Py_ssize_t j = 0; j < n; j++)
+            row[j] = j < 9 ? 0.0 : AT(a[PHI], i, j);
+        for (int k = 0; k < 9; k++) {
+            double f = dd[i][k];
+            if (f == 0.0)
+                continue;
+            for (Py_ssize_t j = 0; j < n; j++)
+                row[j] += f * acc[k][j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(a[ACC], i, j) = row[j];
+    }
+    for (int i = 0; i < 9; i++) /* t = Phi_dd q */
+        for (int j = 0; j < 9; j++) {
+            double v = 0.0;
+            for (int k = 0; k < 9; k++)
+                v += dd[i][k] * q[k][j];
+            t[i][j] = v;
+        }
+    for (int i = 0; i < 9; i++) /* q_acc = t Phi_dd^T + qd */
+        for (int j = i; j < 9; j++) {
+            double v = 0.5 * (AT(a[QD], i, j) + AT(a[QD], j, i));
+            for (int k = 0; k < 9; k++)
+                v += t[i][k] * dd[j][k];
+            AT(a[QA], i, j) = v;
+            AT(a[QA], j, i) = v;
+        }
+    arr_release(a, 4);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ measurement update */
+
+/* Inverse of a symmetric positive definite m x m (m <= 3), symmetric part used;
+ * Sylvester's criterion as flight.mekf_kernels.inverse_spd. 0 on success. */
+static int inverse_spd(const double *s, int m, double *inv)
+{
+    if (m == 1) {
+        double a = s[0];
+        if (!(a > 0.0 && isfinite(a)))
+            return -1;
+        inv[0] = 1.0 / a;
+        return 0;
+    }
+    if (m == 2) {
+        double a = s[0], b = 0.5 * (s[1] + s[2]), d = s[3];
+        double det = a * d - b * b;
+        if (!(a > 0.0 && det > 0.0 && isfinite(det)))
+            return -1;
+        double r = 1.0 / det;
+        inv[0] = d * r; inv[1] = -b * r; inv[2] = -b * r; inv[3] = a * r;
+        return 0;
+    }
+    double a = s[0], d = s[4], f = s[8];
+    double b = 0.5 * (s[1] + s[3]), c = 0.5 * (s[2] + s[6]), e = 0.5 * (s[5] + s[7]);
+    double c00 = d * f - e * e, c01 = c * e - b * f, c02 = b * e - c * d;
+    double det = a * c00 + b * c01 + c * c02;
+    if (!(a > 0.0 && a * d - b * b > 0.0 && det > 0.0 && isfinite(det)))
+        return -1;
+    double r = 1.0 / det;
+    inv[0] = c00 * r; inv[1] = c01 * r; inv[2] = c02 * r;
+    inv[3] = c01 * r; inv[4] = (a * f - c * c) * r; inv[5] = (b * c - a * e) * r;
+    inv[6] = c02 * r; inv[7] = inv[5]; inv[8] = (a * d - b * b) * r;
+    return 0;
+}
+
+PyDoc_STRVAR(fuse_doc,
+"fuse(P, H, R, y, threshold, apply, ct, s, s_inv, kt, dx, innov, sigma) -> nis\n"
+"\n"
+"Innovation test and, when nis <= threshold and apply, the Joseph-form update\n"
+"of Mekf._fuse (m = rows of H, 1..3): C^T = H P (into ct, m x n), S = C^T H^T + R\n"
+"(into s), S^-1 (into s_inv, Sylvester-checked), nis = y^T S^-1 y; then\n"
+"K^T = S^-1 C^T (into kt), dx = K y (into dx) and\n"
+"P <- P - K C^T - C K^T + K S K^T (expanded Joseph form, exact for any gain;\n"
+"upper triangle computed and mirrored). Returns nis, or NaN when S is not\n"
+"positive definite or not finite (nothing is then written to P). When S is\n"
+"valid, innov (3) and sigma (3) receive y and sqrt(diag S), zero-padded.");
+
+static PyObject *py_fuse(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[11] = {0};
+    enum { P, H, R, Y, CT, S, SI, KT, DX, IN, SG };
+    if (check_nargs(nargs, 13, "fuse") < 0)
+        return NULL;
+    double thr = PyFloat_AsDouble(args[4]);
+    int apply = PyObject_IsTrue(args[5]);
+    if ((thr == -1.0 && PyErr_Occurred()) || apply < 0)
+        return NULL;
+    if (arr_get(args[0], &a[P], 2, -1, -1, 1, "P") < 0 || square_contiguous(&a[P], "P") < 0
+        || arr_get(args[1], &a[H], 2, -1, a[P].n0, 0, "H") < 0) {
+        arr_release(a, 11);
+        return NULL;
+    }
+    const Py_ssize_t n = a[P].n0;
+    const int m = (int)a[H].n0;
+    if (m < 1 || m > 3 || n > 64) {
+        PyErr_SetString(PyExc_ValueError, "fuse: H must have 1..3 rows and n <= 64");
+        arr_release(a, 11);
+        return NULL;
+    }
+    if (arr_get(args[2], &a[R], 2, m, m, 0, "R") < 0
+        || arr_get(args[3], &a[Y], 1, m, 1, 0, "y") < 0
+        || arr_get(args[6], &a[CT], 2, m, n, 1, "ct") < 0
+        || arr_get(args[7], &a[S], 2, m, m, 1, "s") < 0
+        || arr_get(args[8], &a[SI], 2, m, m, 1, "s_inv") < 0
+        || arr_get(args[9], &a[KT], 2, m, n, 1, "kt") < 0
+        || arr_get(args[10], &a[DX], 1, n, 1, 1, "dx") < 0
+        || arr_get(args[11], &a[IN], 1, 3, 1, 1, "innov") < 0
+        || arr_get(args[12], &a[SG], 1, 3, 1, 1, "sigma") < 0) {
+        arr_release(a, 11);
+        return NULL;
+    }
+    double *p = a[P].p;
+    /* non-zero columns of H */
+    int cols[64];
+    int nc = 0;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        int nz = 0;
+        for (int i = 0; i < m && !nz; i++)
+            nz = AT(a[H], i, k) != 0.0;
+        if (nz)
+            cols[nc++] = (int)k;
+    }
+    /* C^T = H P */
+    double ct[3][64];
+    for (int i = 0; i < m; i++) {
+        for (Py_ssize_t j = 0; j < n; j++)
+            ct[i][j] = 0.0;
+        for (int c = 0; c < nc; c++) {
+            int k = cols[c];
+            double hk = AT(a[H], i, k);
+            const double *prow = p + k * n;
+            for (Py_ssize_t j = 0; j < n; j++)
+                ct[i][j] += hk * prow[j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(a[CT], i, j) = ct[i][j];
+    }
+    /* S = C^T H^T + R */
+    double s[9], si[9];
+    for (int i = 0; i < m; i++)
+        for (int j = 0; j < m; j++) {
+            double v = AT(a[R], i, j);
+            for (int c = 0; c < nc; c++)
+                v += ct[i][cols[c]] * AT(a[H], j, cols[c]);
+            s[i * m + j] = v;
+            AT(a[S], i, j) = v;
+        }
+    double y[3];
+    for (int i = 0; i < m; i++)
+        y[i] = AV(a[Y], i);
+    if (inverse_spd(s, m, si) < 0) {
+        arr_release(a, 11);
+        return PyFloat_FromDouble(NAN);
+    }
+    double nis = 0.0;
+    for (int i = 0; i < m; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < m; j++)
+            acc += si[i * m + j] * y[j];
+        nis += y[i] * acc;
+    }
+    for (int i = 0; i < m; i++)
+        for (int j = 0; j < m; j++)
+            AT(a[SI], i, j) = si[i * m + j];
+    for (int i = 0; i < 3; i++) {
+        AV(a[IN], i) = i < m ? y[i] : 0.0;
+        AV(a[SG], i) = i < m ? sqrt(s[i * m + i] > 0.0 ? s[i * m + i] : 0.0) : 0.0;
+    }
+    if (!(nis <= thr) || !apply) {
+        arr_release(a, 11);
+        return PyFloat_FromDouble(nis);
+    }
+    /* K^T = S^-1 C^T ; dx = K y ; W = S K^T - C^T */
+    double kt[3][64], w[3][64];
+    for (int i = 0; i < m; i++)
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = 0.0;
+            for (int k = 0; k < m; k++)
+                v += si[i * m + k] * ct[k][j];
+            kt[i][j] = v;
+            AT(a[KT], i, j) = v;
+        }
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double v = 0.0;
+        for (int i = 0; i < m; i++)
+            v += y[i] * kt[i][j];
+        AV(a[DX], j) = v;
+    }
+    for (int i = 0; i < m; i++)
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = -ct[i][j];
+            for (int k = 0; k < m; k++)
+                v += s[i * m + k] * kt[k][j];
+            w[i][j] = v;
+        }
+    /* P += W^T K^T - K C^T  (= -K C^T - C K^T + K S K^T), upper triangle mirrored */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double wi[3], ki[3];
+        for (int k = 0; k < m; k++) {
+            wi[k] = w[k][i];
+            ki[k] = kt[k][i];
+        }
+        double *prow = p + i * n;
+        for (Py_ssize_t j = i; j < n; j++) {
+            double v = 0.0;
+            for (int k = 0; k < m; k++)
+                v += wi[k] * kt[k][j] - ki[k] * ct[k][j];
+            prow[j] += v;
+        }
+    }
+    for (Py_ssize_t i = 1; i < n; i++)
+        for (Py_ssize_t j = 0; j < i; j++)
+            p[i * n + j] = p[j * n + i];
+    arr_release(a, 11);
+    return PyFloat_FromDouble(nis);
+}
+
+/* ------------------------------------------------------------------ correction */
+
+static void reset_rows_cols(double *p, Py_ssize_t n, Py_ssize_t i0, double h0, double h1,
+                            double h2)
+{
+    const double g[9] = {1.0, h2, -h1, -h2, 1.0, h0, h1, -h0, 1.0};
+    for (Py_ssize_t j = 0; j < n; j++) { /* rows: G P_att,* */
+        double c0 = p[i0 * n + j], c1 = p[(i0 + 1) * n + j], c2 = p[(i0 + 2) * n + j];
+        for (int i = 0; i < 3; i++)
+            p[(i0 + i) * n + j] = g[3 * i] * c0 + g[3 * i + 1] * c1 + g[3 * i + 2] * c2;
+    }
+    for (Py_ssize_t j = 0; j < n; j++) { /* columns: P_*,att G^T */
+        double *row = p + j * n + i0;
+        double c0 = row[0], c1 = row[1], c2 = row[2];
+        for (int i = 0; i < 3; i++)
+            row[i] = c0 * g[3 * i] + c1 * g[3 * i + 1] + c2 * g[3 * i + 2];
+    }
+}
+
+PyDoc_STRVAR(correct_doc,
+"correct(xs, dx, q, P, i_att)\n"
+"\n"
+"Mekf._apply_correction in one call: xs += dx (r, v and every estimated\n"
+"block; the attitude slot i_att..i_att+2 is scratch and zeroed); the attitude\n"
+"reset of the paper's eq. 1, q <- normalize([dalpha/2; 1] (x) q); and the\n"
+"covariance reset Jacobian G = I - [dalpha/2 x] on the attitude rows and\n"
+"columns of P (see attitude_reset).");
+
+static PyObject *py_correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[4] = {0};
+    enum { XS, DX, Q, P };
+    if (check_nargs(nargs, 5, "correct") < 0)
+        return NULL;
+    Py_ssize_t i0 = PyLong_AsSsize_t(args[4]);
+    if (i0 == -1 && PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[3], &a[P], 2, -1, -1, 1, "P") < 0 || square_contiguous(&a[P], "P") < 0
+        || arr_get(args[0], &a[XS], 1, a[P].n0, 1, 1, "xs") < 0
+        || arr_get(args[1], &a[DX], 1, a[P].n0, 1, 0, "dx") < 0
+        || arr_get(args[2], &a[Q], 1, 4, 1, 1, "q") < 0) {
+        arr_release(a, 4);
+        return NULL;
+    }
+    const Py_ssize_t n = a[P].n0;
+    if (i0 < 0 || i0 + 3 > n) {
+        PyErr_SetString(PyExc_ValueError, "correct: i_att out of range");
+        arr_release(a, 4);
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < n; j++)
+        AV(a[XS], j) += AV(a[DX], j);
+    double h0 = 0.5 * AV(a[XS], i0), h1 = 0.5 * AV(a[XS], i0 + 1), h2 = 0.5 * AV(a[XS], i0 + 2);
+    AV(a[XS], i0) = AV(a[XS], i0 + 1) = AV(a[XS], i0 + 2) = 0.0;
+    double e = 1.0 / sqrt(1.0 + h0 * h0 + h1 * h1 + h2 * h2);
+    double dq[4] = {h0 * e, h1 * e, h2 * e, e}, q[4], out[4];
+    for (int i = 0; i < 4; i++)
+        q[i] = AV(a[Q], i);
+    quat_mul_unit(dq, q, out);
+    for (int i = 0; i < 4; i++)
+        AV(a[Q], i) = out[i];
+    reset_rows_cols(a[P].p, n, i0, h0, h1, h2);
+    arr_release(a, 4);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ attitude reset */
+
+PyDoc_STRVAR(attitude_reset_doc,
+"attitude_reset(P, i0, hx, hy, hz)\n"
+"\n"
+"Covariance reset Jacobian of Mekf._apply_correction on the attitude rows and\n"
+"columns i0..i0+2: P_att,* <- G P_att,*, then P_*,att <- P_*,att G^T, with\n"
+"G = I - [h x], h = dalpha_hat / 2 (rad).");
+
+static PyObject *py_attitude_reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[1] = {0};
+    if (check_nargs(nargs, 5, "attitude_reset") < 0)
+        return NULL;
+    Py_ssize_t i0 = PyLong_AsSsize_t(args[1]);
+    double h0 = PyFloat_AsDouble(args[2]), h1 = PyFloat_AsDouble(args[3]),
+           h2 = PyFloat_AsDouble(args[4]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[0], &a[0], 2, -1, -1, 1, "P") < 0 || square_contiguous(&a[0], "P") < 0) {
+        arr_release(a, 1);
+        return NULL;
+    }
+    const Py_ssize_t n = a[0].n0;
+    if (i0 < 0 || i0 + 3 > n) {
+        PyErr_SetString(PyExc_ValueError, "attitude_reset: i0 out of range");
+        arr_release(a, 1);
+        return NULL;
+    }
+    reset_rows_cols(a[0].p, n, i0, h0, h1, h2);
+    arr_release(a, 1);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ quaternion measurement */
+
+/* d log(exp(b + db) (x) exp(-b)) / d db, as flight.mekf_kernels.bias_jacobian. */
+static void bias_jacobian(double x, double y, double z, double j[9])
+{
+    double t2 = x * x + y * y + z * z, c1, c2;
+    if (!(t2 < INFINITY)) {
+        for (int i = 0; i < 9; i++)
+            j[i] = NAN;
+        return;
+    }
+    if (t2 < 1e-8) {
+        c1 = 0.5 - t2 / 24.0;
+        c2 = 1.0 / 6.0 - t2 / 120.0;
+    } else {
+        double t = sqrt(t2);
+        c1 = (1.0 - cos(t)) / t2;
+        c2 = (t - sin(t)) / (t2 * t);
+    }
+    j[0] = 1.0 + c2 * (x * x - t2); j[1] = c1 * z + c2 * x * y; j[2] = -c1 * y + c2 * x * z;
+    j[3] = -c1 * z + c2 * y * x; j[4] = 1.0 + c2 * (y * y - t2); j[5] = c1 * x + c2 * y * z;
+    j[6] = c1 * y + c2 * z * x; j[7] = -c1 * x + c2 * z * y; j[8] = 1.0 + c2 * (z * z - t2);
+}
+
+/* Rotation vector of a unit quaternion, as flight.quat.to_rotvec (w >= 0 representative). */
+static void to_rotvec(const double q[4], double out[3])
+{
+    double ex = q[0], ey = q[1], ez = q[2], w = q[3];
+    if (w < 0.0) {
+        ex = -ex; ey = -ey; ez = -ez; w = -w;
+    }
+    double s = sqrt(ex * ex + ey * ey + ez * ez);
+    double k = s < 0.5e-6 ? (w > 0.0 ? 2.0 / w : 2.0) : 2.0 * atan2(s, w) / s;
+    out[0] = k * ex; out[1] = k * ey; out[2] = k * ez;
+}
+
+PyDoc_STRVAR(quaternion_model_doc,
+"quaternion_model(q, b_q, q_meas, H, i_att, i_bq, y, R, r_var)\n"
+"\n"
+"Derived-quaternion measurement model of Mekf.update_quaternion (paper eq. 2,\n"
+"q_meas = exp(b_q + eta) (x) q_true), linearised at the estimate: prediction\n"
+"h = exp(b_q) (x) q, innovation y = log(q_meas (x) h^-1) (rad), H[:, i_att:+3] =\n"
+"A(exp(b_q)), H[:, i_bq:+3] = J(b_q) (the SO(3) left Jacobian of\n"
+"flight.mekf_kernels.bias_jacobian) and R <- J R J^T. With i_bq < 0 (no b_q\n"
+"block) h = q and H_att = I. r_var > 0 first sets R = r_var I; otherwise R holds\n"
+"the caller's 3 x 3 covariance.");
+
+static PyObject *py_quaternion_model(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[6] = {0};
+    enum { Q, BQ, QM, H, Y, R };
+    if (check_nargs(nargs, 9, "quaternion_model") < 0)
+        return NULL;
+    Py_ssize_t ia = PyLong_AsSsize_t(args[4]), ib = PyLong_AsSsize_t(args[5]);
+    double r_var = PyFloat_AsDouble(args[8]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[0], &a[Q], 1, 4, 1, 0, "q") < 0
+        || arr_get(args[1], &a[BQ], 1, 3, 1, 0, "b_q") < 0
+        || arr_get(args[2], &a[QM], 1, 4, 1, 0, "q_meas") < 0
+        || arr_get(args[3], &a[H], 2, 3, -1, 1, "H") < 0
+        || arr_get(args[6], &a[Y], 1, 3, 1, 1, "y") < 0
+        || arr_get(args[7], &a[R], 2, 3, 3, 1, "R") < 0) {
+        arr_release(a, 6);
+        return NULL;
+    }
+    if (ia < 0 || ia + 3 > a[H].n1 || ib + 3 > a[H].n1) {
+        PyErr_SetString(PyExc_ValueError, "quaternion_model: block index out of range");
+        arr_release(a, 6);
+        return NULL;
+    }
+    double q[4], qm[4], h[4], e[4], ab[9], jb[9];
+    for (int i = 0; i < 4; i++) {
+        q[i] = AV(a[Q], i);
+        qm[i] = AV(a[QM], i);
+    }
+    if (r_var > 0.0)
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT(a[R], i, j) = i == j ? r_var : 0.0;
+    if (ib >= 0) {
+        double b0 = AV(a[BQ], 0), b1 = AV(a[BQ], 1), b2 = AV(a[BQ], 2);
+        rotvec_quat(b0, b1, b2, e);
+        quat_mul_unit(e, q, h);
+        dcm(e, ab);
+        bias_jacobian(b0, b1, b2, jb);
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++) {
+                AT(a[H], r, ia + c) = ab[3 * r + c];
+                AT(a[H], r, ib + c) = jb[3 * r + c];
+            }
+        double rm[9], t[9];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                rm[3 * i + j] = AT(a[R], i, j);
+        for (int i = 0; i < 3; i++) /* t = J R */
+            for (int j = 0; j < 3; j++)
+                t[3 * i + j] = jb[3 * i] * rm[j] + jb[3 * i + 1] * rm[3 + j]
+                               + jb[3 * i + 2] * rm[6 + j];
+        for (int i = 0; i < 3; i++) /* R = t J^T */
+            for (int j = 0; j < 3; j++)
+                AT(a[R], i, j) = t[3 * i] * jb[3 * j] + t[3 * i + 1] * jb[3 * j + 1]
+                                 + t[3 * i + 2] * jb[3 * j + 2];
+    } else {
+        for (int i = 0; i < 4; i++)
+            h[i] = q[i];
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                AT(a[H], r, ia + c) = r == c ? 1.0 : 0.0;
+    }
+    double hinv[4] = {-h[0], -h[1], -h[2], h[3]}, d[4], yv[3];
+    quat_mul_unit(qm, hinv, d);
+    to_rotvec(d, yv);
+    for (int i = 0; i < 3; i++)
+        AV(a[Y], i) = yv[i];
+    arr_release(a, 6);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ GPS measurements */
+
+/* r and v carried back by lag >= 0 along the last acceleration (Mekf._rv_at). */
+static void rv_at(const Arr *xs, const Arr *acc, double lag, double r[3], double v[3])
+{
+    for (int i = 0; i < 3; i++) {
+        r[i] = AV(*xs, i);
+        v[i] = AV(*xs, 3 + i);
+    }
+    if (lag > 0.0) {
+        double hl = 0.5 * lag * lag;
+        for (int i = 0; i < 3; i++) {
+            double a = AV(*acc, i);
+            r[i] = r[i] - v[i] * lag + a * hl;
+            v[i] = v[i] - a * lag;
+        }
+    }
+}
+
+static void fill_diag3(Arr *r, double var)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(*r, i, j) = i == j ? var : 0.0;
+}
+
+/* Both GPS models take (xs, acc, lag, rot, aux_a, aux_b, flag, i_bias, H, y, R, r_var,
+ * z0, z1, z2); aux_a, aux_b and flag are model-specific. */
+typedef struct {
+    Arr a[7]; /* xs, acc, rot, aux_a, aux_b, H, y; R is a[7] below */
+    Arr r;
+    double lag, r_var, z[3];
+    int flag;
+    Py_ssize_t ib;
+} GpsArgs;
+
+static void gps_release(GpsArgs *g)
+{
+    arr_release(g->a, 7);
+    arr_release(&g->r, 1);
+}
+
+static int gps_args(PyObject *const *args, Py_ssize_t nargs, const char *fn, int aux_a_ndim,
+                    Py_ssize_t aux_a_n, int aux_b_ndim, GpsArgs *g)
+{
+    memset(g, 0, sizeof(*g));
+    if (check_nargs(nargs, 15, fn) < 0)
+        return -1;
+    g->lag = PyFloat_AsDouble(args[2]);
+    g->flag = PyObject_IsTrue(args[6]);
+    g->ib = PyLong_AsSsize_t(args[7]);
+    g->r_var = PyFloat_AsDouble(args[11]);
+    for (int i = 0; i < 3; i++)
+        g->z[i] = PyFloat_AsDouble(args[12 + i]);
+    if (PyErr_Occurred() || g->flag < 0)
+        return -1;
+    Arr *a = g->a;
+    if (arr_get(args[0], &a[0], 1, -1, 1, 0, "xs") < 0
+        || arr_get(args[1], &a[1], 1, 3, 1, 0, "acc") < 0
+        || arr_get(args[3], &a[2], 2, 3, 3, 0, "rot") < 0
+        || arr_get(args[4], &a[3], aux_a_ndim, aux_a_n, 3, 0, "aux_a") < 0
+        || arr_get(args[5], &a[4], aux_b_ndim, 3, 3, 0, "aux_b") < 0
+        || arr_get(args[8], &a[5], 2, 3, a[0].n0, 1, "H") < 0
+        || arr_get(args[9], &a[6], 1, 3, 1, 1, "y") < 0
+        || arr_get(args[10], &g->r, 2, 3, 3, 1, "R") < 0) {
+        gps_release(g);
+        return -1;
+    }
+    if (a[0].n0 < 9 || g->ib + 3 > a[0].n0) {
+        PyErr_Format(PyExc_ValueError, "%s: bad state size or bias index", fn);
+        gps_release(g);
+        return -1;
+    }
+    return 0;
+}
+
+/* y = z - (R^T u + b), b = xs[ib:ib+3] when ib >= 0: the ECEF innovation of both GPS models */
+static void ecef_innovation(const GpsArgs *g, const double u[3])
+{
+    const Arr *xs = &g->a[0], *rot = &g->a[2];
+    for (int i = 0; i < 3; i++) {
+        double e = AT(*rot, 0, i) * u[0] + AT(*rot, 1, i) * u[1] + AT(*rot, 2, i) * u[2];
+        if (g->ib >= 0)
+            e += AV(*xs, g->ib + i);
+        AV(g->a[6], i) = g->z[i] - e;
+    }
+}
+
+PyDoc_STRVAR(gps_position_model_doc,
+"gps_position_model(xs, acc, lag, rot, q, lever_body, use_lever, i_bp, H, y, R, r_var, z0, z1, z2)\n"
+"\n"
+"GPS position model of Mekf.update_gps_position at the measurement time\n"
+"t - lag: z = R^T (r(t - lag) + A(q)^T l) + b_p, with r(t - lag) = r - v lag +\n"
+"a lag^2 / 2 (a = acc, the inertial acceleration of the last step), R = rot\n"
+"(ECEF -> GCRF). Writes y = z - prediction, H[:, 0:3] = R^T, H[:, 3:6] =\n"
+"-lag R^T, H[:, 6:9] = -R^T A^T [l x] when use_lever (the b_p block of H is\n"
+"constant and set by the caller), R = r_var I. i_bp < 0: no b_p block.");
+
+static PyObject *py_gps_position_model(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    GpsArgs g;
+    if (gps_args(args, nargs, "gps_position_model", 1, 4, 1, &g) < 0)
+        return NULL;
+    const Arr *rot = &g.a[2], *qa = &g.a[3], *lev = &g.a[4];
+    Arr *H = &g.a[5];
+    double r[3], v[3], A[9];
+    double lag = g.lag;
+    rv_at(&g.a[0], &g.a[1], lag, r, v);
+    if (lag < 0.0)
+        lag = 0.0;
+    if (g.flag) {
+        double q[4] = {AV(*qa, 0), AV(*qa, 1), AV(*qa, 2), AV(*qa, 3)};
+        dcm(q, A);
+        for (int i = 0; i < 3; i++) /* + A^T l */
+            r[i] += A[i] * AV(*lev, 0) + A[3 + i] * AV(*lev, 1) + A[6 + i] * AV(*lev, 2);
+    }
+    ecef_innovation(&g, r);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            AT(*H, i, j) = AT(*rot, j, i);
+            AT(*H, i, 3 + j) = -lag * AT(*rot, j, i);
+        }
+    if (g.flag) { /* -R^T A^T [l x] */
+        double lb0 = AV(*lev, 0), lb1 = AV(*lev, 1), lb2 = AV(*lev, 2);
+        const double lx[9] = {0.0, -lb2, lb1, lb2, 0.0, -lb0, -lb1, lb0, 0.0};
+        double m[9];
+        for (int i = 0; i < 3; i++) /* m = A^T [l x] */
+            for (int j = 0; j < 3; j++)
+                m[3 * i + j] = A[i] * lx[j] + A[3 + i] * lx[3 + j] + A[6 + i] * lx[6 + j];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT(*H, i, 6 + j) = -(AT(*rot, 0, i) * m[j] + AT(*rot, 1, i) * m[3 + j]
+                                     + AT(*rot, 2, i) * m[6 + j]);
+    }
+    fill_diag3(&g.r, g.r_var);
+    gps_release(&g);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(gps_velocity_model_doc,
+"gps_velocity_model(xs, acc, lag, rot, omega_e, neg_rt_wx, unused, i_bv, H, y, R, r_var, z0, z1, z2)\n"
+"\n"
+"GPS velocity model of Mekf.update_gps_velocity at the measurement time: z =\n"
+"R^T (v - omega_E x r) + b_v with r, v carried back by lag as in\n"
+"gps_position_model. Writes y, H[:, 0:3] = -R^T [omega_E x] (neg_rt_wx),\n"
+"H[:, 3:6] = R^T and R = r_var I (the b_v block of H is set by the caller).");
+
+static PyObject *py_gps_velocity_model(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    GpsArgs g;
+    if (gps_args(args, nargs, "gps_velocity_model", 1, 3, 2, &g) < 0)
+        return NULL;
+    const Arr *rot = &g.a[2], *w = &g.a[3], *nrw = &g.a[4];
+    Arr *H = &g.a[5];
+    double r[3], v[3];
+    rv_at(&g.a[0], &g.a[1], g.lag, r, v);
+    double w0 = AV(*w, 0), w1 = AV(*w, 1), w2 = AV(*w, 2);
+    double q[3] = {v[0] - (w1 * r[2] - w2 * r[1]), v[1] - (w2 * r[0] - w0 * r[2]),
+                   v[2] - (w0 * r[1] - w1 * r[0])};
+    ecef_innovation(&g, q);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            AT(*H, i, j) = AT(*nrw, i, j);
+            AT(*H, i, 3 + j) = AT(*rot, j, i);
+        }
+    fill_diag3(&g.r, g.r_var);
+    gps_release(&g);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ vector measurement */
+
+PyDoc_STRVAR(vector_model_doc,
+"vector_model(q, H, i_att, y, R, E, var, b0, b1, b2, r0, r1, r2)\n"
+"\n"
+"Direction measurement model of Mekf.update_vector: u_body = A(q_true) u_ref + n\n"
+"with u_body = b / |b|, u_ref = r / |r| (both non-zero, checked by the caller).\n"
+"With the prediction h = A(q) u_ref and the tangent basis e1 = normalize(h x c)\n"
+"(c the axis least aligned with h), e2 = h x e1: y = [e1 . u_body, e2 . u_body],\n"
+"H = E [h x] on the attitude columns (zero elsewhere), R = var I (2 x 2); the\n"
+"basis rows e1, e2 are written to E (2 x 3).");
+
+static PyObject *py_vector_model(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[5] = {0};
+    enum { Q, H, Y, R, E };
+    if (check_nargs(nargs, 13, "vector_model") < 0)
+        return NULL;
+    Py_ssize_t ia = PyLong_AsSsize_t(args[2]);
+    double var = PyFloat_AsDouble(args[6]);
+    double b[3], u[3];
+    for (int i = 0; i < 3; i++) {
+        b[i] = PyFloat_AsDouble(args[7 + i]);
+        u[i] = PyFloat_AsDouble(args[10 + i]);
+    }
+    if (PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[0], &a[Q], 1, 4, 1, 0, "q") < 0
+        || arr_get(args[1], &a[H], 2, 2, -1, 1, "H") < 0
+        || arr_get(args[3], &a[Y], 1, 2, 1, 1, "y") < 0
+        || arr_get(args[4], &a[R], 2, 2, 2, 1, "R") < 0
+        || arr_get(args[5], &a[E], 2, 2, 3, 1, "E") < 0) {
+        arr_release(a, 5);
+        return NULL;
+    }
+    if (ia < 0 || ia + 3 > a[H].n1) {
+        PyErr_SetString(PyExc_ValueError, "vector_model: i_att out of range");
+        arr_release(a, 5);
+        return NULL;
+    }
+    double nb = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
+    double nr = sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+    double q[4] = {AV(a[Q], 0), AV(a[Q], 1), AV(a[Q], 2), AV(a[Q], 3)}, A[9], hp[3];
+    dcm(q, A);
+    for (int i = 0; i < 3; i++) {
+        b[i] /= nb;
+        u[i] /= nr;
+    }
+    for (int i = 0; i < 3; i++)
+        hp[i] = A[3 * i] * u[0] + A[3 * i + 1] * u[1] + A[3 * i + 2] * u[2];
+    double x0 = fabs(hp[0]), x1 = fabs(hp[1]), x2 = fabs(hp[2]);
+    int ax = (x0 <= x1 && x0 <= x2) ? 0 : (x1 <= x2 ? 1 : 2);
+    double c[3] = {ax == 0, ax == 1, ax == 2};
+    double e0[3] = {hp[1] * c[2] - hp[2] * c[1], hp[2] * c[0] - hp[0] * c[2],
+                    hp[0] * c[1] - hp[1] * c[0]};
+    double ne = sqrt(e0[0] * e0[0] + e0[1] * e0[1] + e0[2] * e0[2]);
+    for (int i = 0; i < 3; i++)
+        e0[i] /= ne;
+    double e1[3] = {hp[1] * e0[2] - hp[2] * e0[1], hp[2] * e0[0] - hp[0] * e0[2],
+                    hp[0] * e0[1] - hp[1] * e0[0]};
+    AV(a[Y], 0) = e0[0] * b[0] + e0[1] * b[1] + e0[2] * b[2];
+    AV(a[Y], 1) = e1[0] * b[0] + e1[1] * b[1] + e1[2] * b[2];
+    const double hx[9] = {0.0, -hp[2], hp[1], hp[2], 0.0, -hp[0], -hp[1], hp[0], 0.0};
+    for (int r = 0; r < 2; r++) {
+        const double *e = r == 0 ? e0 : e1;
+        for (Py_ssize_t j = 0; j < a[H].n1; j++)
+            AT(a[H], r, j) = 0.0;
+        for (int j = 0; j < 3; j++) {
+            AT(a[H], r, ia + j) = e[0] * hx[j] + e[1] * hx[3 + j] + e[2] * hx[6 + j];
+            AT(a[E], r, j) = e[j];
+        }
+    }
+    AT(a[R], 0, 0) = AT(a[R], 1, 1) = var;
+    AT(a[R], 0, 1) = AT(a[R], 1, 0) = 0.0;
+    arr_release(a, 5);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------ IMU correction */
+
+PyDoc_STRVAR(imu_refresh_doc,
+"imu_refresh(s_a, gamma_a, s_g, gamma_g, k_a_inv, k_g_inv, sens_a, sens_g, tpl_a, tpl_g) -> bool\n"
+"\n"
+"Mekf._refresh_imu_correction: K = I + diag(s) - [mu x] + N(nu) for both sensors\n"
+"(flight.imu_model.error_tuple), K^-1 by cofactors into k_a_inv / k_g_inv, and\n"
+"the IMU part of the transition template tpl = K^-1 sens (3 x 84 each). False\n"
+"when a K is singular (that K^-1 is then the identity).");
+
+static int kinv_from(const Arr *s, const Arr *g, double inv[9])
+{
+    double s0 = AV(*s, 0), s1 = AV(*s, 1), s2 = AV(*s, 2);
+    double mx = AV(*g, 0), my = AV(*g, 1), mz = AV(*g, 2);
+    double nx = AV(*g, 3), ny = AV(*g, 4), nz = AV(*g, 5);
+    double a00 = 1.0 + s0, a01 = mz + nz, a02 = -my + ny;
+    double a10 = -mz + nz, a11 = 1.0 + s1, a12 = mx + nx;
+    double a20 = my + ny, a21 = -mx + nx, a22 = 1.0 + s2;
+    double c00 = a11 * a22 - a12 * a21, c01 = a12 * a20 - a10 * a22, c02 = a10 * a21 - a11 * a20;
+    double det = a00 * c00 + a01 * c01 + a02 * c02;
+    if (!(fabs(det) > 1e-300)) {
+        for (int i = 0; i < 9; i++)
+            inv[i] = (i % 4 == 0) ? 1.0 : 0.0;
+        return 0;
+    }
+    double r = 1.0 / det;
+    inv[0] = c00 * r; inv[1] = (a02 * a21 - a01 * a22) * r; inv[2] = (a01 * a12 - a02 * a11) * r;
+    inv[3] = c01 * r; inv[4] = (a00 * a22 - a02 * a20) * r; inv[5] = (a02 * a10 - a00 * a12) * r;
+    inv[6] = c02 * r; inv[7] = (a01 * a20 - a00 * a21) * r; inv[8] = (a00 * a11 - a01 * a10) * r;
+    return 1;
+}
+
+static PyObject *py_imu_refresh(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[10] = {0};
+    if (check_nargs(nargs, 10, "imu_refresh") < 0)
+        return NULL;
+    if (arr_get(args[0], &a[0], 1, 3, 1, 0, "s_a") < 0
+        || arr_get(args[1], &a[1], 1, 6, 1, 0, "gamma_a") < 0
+        || arr_get(args[2], &a[2], 1, 3, 1, 0, "s_g") < 0
+        || arr_get(args[3], &a[3], 1, 6, 1, 0, "gamma_g") < 0
+        || arr_get(args[4], &a[4], 2, 3, 3, 1, "k_a_inv") < 0
+        || arr_get(args[5], &a[5], 2, 3, 3, 1, "k_g_inv") < 0
+        || arr_get(args[6], &a[6], 2, 3, 84, 0, "sens_a") < 0
+        || arr_get(args[7], &a[7], 2, 3, 84, 0, "sens_g") < 0
+        || arr_get(args[8], &a[8], 2, 3, 84, 1, "tpl_a") < 0
+        || arr_get(args[9], &a[9], 2, 3, 84, 1, "tpl_g") < 0) {
+        arr_release(a, 10);
+        return NULL;
+    }
+    int ok = 1;
+    for (int k = 0; k < 2; k++) {
+        double inv[9];
+        ok &= kinv_from(&a[2 * k], &a[2 * k + 1], inv);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT(a[4 + k], i, j) = inv[3 * i + j];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 84; j++)
+                AT(a[8 + k], i, j) = inv[3 * i] * AT(a[6 + k], 0, j)
+                                     + inv[3 * i + 1] * AT(a[6 + k], 1, j)
+                                     + inv[3 * i + 2] * AT(a[6 + k], 2, j);
+    }
+    arr_release(a, 10);
+    return PyBool_FromLong(ok);
+}
+
+/* ------------------------------------------------------------------ integrity */
+
+PyDoc_STRVAR(symmetrize_doc,
+"symmetrize(P)\n\nP <- (P + P^T) / 2 in place.");
+
+static PyObject *py_symmetrize(PyObject *self, PyObject *arg)
+{
+    Arr a[1] = {0};
+    if (arr_get(arg, &a[0], 2, -1, -1, 1, "P") < 0 || square_contiguous(&a[0], "P") < 0) {
+        arr_release(a, 1);
+        return NULL;
+    }
+    const Py_ssize_t n = a[0].n0;
+    double *p = a[0].p;
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = i + 1; j < n; j++) {
+            double v = 0.5 * (p[i * n + j] + p[j * n + i]);
+            p[i * n + j] = v;
+            p[j * n + i] = v;
+        }
+    arr_release(a, 1);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(cholesky_ok_doc,
+"cholesky_ok(P, L, skip) -> bool\n"
+"\n"
+"True when P (symmetric, lower triangle read) is positive definite: its lower\n"
+"Cholesky factor is computed into L (column-oriented Cholesky-Crout; Golub\n"
+"and Van Loan, Matrix Computations, 4th ed., sec. 4.2) and every pivot is positive and finite. Indices j with skip[j] != 0\n"
+"and P[j, j] == 0 (states known exactly) are factored as the identity's.");
+
+static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[3] = {0};
+    if (check_nargs(nargs, 3, "cholesky_ok") < 0)
+        return NULL;
+    if (arr_get(args[0], &a[0], 2, -1, -1, 0, "P") < 0 || square_contiguous(&a[0], "P") < 0
+        || arr_get(args[1], &a[1], 2, a[0].n0, a[0].n0, 1, "L") < 0
+        || square_contiguous(&a[1], "L") < 0
+        || arr_get(args[2], &a[2], 1, a[0].n0, 1, 0, "skip") < 0) {
+        arr_release(a, 3);
+        return NULL;
+    }
+    const Py_ssize_t n = a[0].n0;
+    const double *p = a[0].p;
+    double *l = a[1].p;
+    if (n > 64) {
+        PyErr_SetString(PyExc_ValueError, "cholesky_ok: n must be <= 64");
+        arr_release(a, 3);
+        return NULL;
+    }
+    /* L := lower triangle of P (identity rows/columns for the skipped states) */
+    int skip[64], any_skip = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        skip[i] = AV(a[2], i) != 0.0 && p[i * n + i] == 0.0;
+        any_skip |= skip[i];
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        memcpy(l + i * n, p + i * n, (size_t)(i + 1) * sizeof(double));
+        if (any_skip)
+            for (Py_ssize_t j = 0; j <= i; j++)
+                if (skip[i] || skip[j])
+                    l[i * n + j] = (i == j) ? 1.0 : 0.0;
+    }
+    /* column-oriented factorisation in place (j outer): L[i][j] = (L[i][j] - L[i][:j] . L[j][:j])
+     * / L[j][j] for i > j; the dot products with four partial sums */
+    int ok = 1;
+    for (Py_ssize_t j = 0; j < n && ok; j++) {
+        const double *lj = l + j * n;
+        for (Py_ssize_t i = j; i < n; i++) {
+            double *li = l + i * n;
+            double d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
+            Py_ssize_t k = 0;
+            for (; k + 4 <= j; k += 4) {
+                d0 += li[k] * lj[k];
+                d1 += li[k + 1] * lj[k + 1];
+                d2 += li[k + 2] * lj[k + 2];
+                d3 += li[k + 3] * lj[k + 3];
+            }
+            for (; k < j; k++)
+                d0 += li[k] * lj[k];
+            double v = li[j] - ((d0 + d1) + (d2 + d3));
+            if (i == j) {
+                if (!(v > 0.0 && isfinite(v))) {
+                    ok = 0;
+                    break;
+                }
+                l[j * n + j] = sqrt(v);
+            } else {
+                li[j] = v / lj[j];
+            }
+        }
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = i + 1; j < n; j++)
+            l[i * n + j] = 0.0;
+    arr_release(a, 3);
+    return PyBool_FromLong(ok);
+}
+
+/* ------------------------------------------------------------------ module */
+
+static PyMethodDef methods[] = {
+    {"strapdown", (PyCFunction)(void (*)(void))py_strapdown, METH_FASTCALL, strapdown_doc},
+    {"imu_sample", (PyCFunction)(void (*)(void))py_imu_sample, METH_FASTCALL, imu_sample_doc},
+    {"build_phi", (PyCFunction)(void (*)(void))py_build_phi, METH_FASTCALL, build_phi_doc},
+    {"transition", (PyCFunction)(void (*)(void))py_transition, METH_FASTCALL, transition_doc},
+    {"accumulate", (PyCFunction)(void (*)(void))py_accumulate, METH_FASTCALL, accumulate_doc},
+    {"fuse", (PyCFunction)(void (*)(void))py_fuse, METH_FASTCALL, fuse_doc},
+    {"attitude_reset", (PyCFunction)(void (*)(void))py_attitude_reset, METH_FASTCALL,
+     attitude_reset_doc},
+    {"correct", (PyCFunction)(void (*)(void))py_correct, METH_FASTCALL, correct_doc},
+    {"quaternion_model", (PyCFunction)(void (*)(void))py_quaternion_model, METH_FASTCALL,
+     quaternion_model_doc},
+    {"gps_position_model", (PyCFunction)(void (*)(void))py_gps_position_model, METH_FASTCALL,
+     gps_position_model_doc},
+    {"gps_velocity_model", (PyCFunction)(void (*)(void))py_gps_velocity_model, METH_FASTCALL,
+     gps_velocity_model_doc},
+    {"vector_model", (PyCFunction)(void (*)(void))py_vector_model, METH_FASTCALL,
+     vector_model_doc},
+    {"imu_refresh", (PyCFunction)(void (*)(void))py_imu_refresh, METH_FASTCALL,
+     imu_refresh_doc},
+    {"symmetrize", (PyCFunction)py_symmetrize, METH_O, symmetrize_doc},
+    {"cholesky_ok", (PyCFunction)(void (*)(void))py_cholesky_ok, METH_FASTCALL,
+     cholesky_ok_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef moduledef = {
+    PyModuleDef_HEAD_INIT, "flight._mekf_core",
+    "Compiled hot path of the halfsat MEKF (see flight/_mekf_core.c and flight/mekf.py).",
+    -1, methods, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__mekf_core(void)
+{
+    return PyModule_Create(&moduledef);
+}

@@ -1,0 +1,311 @@
+"""flight._mekf_core: the compiled MEKF kernels against textbook formulas and the numpy backend.
+
+Each kernel is checked against an independent numpy formulation written
+here from its definition (full matrices, the textbook Joseph form, numpy's
+LAPACK Cholesky), then the whole filter is run on both backends through the
+same measurement sequence (GPS with lever arm and latency, horizontal
+velocity, quaternion with and without a TRIAD covariance, vector updates,
+a coasted gap, a re-initialisation) and must agree to rounding.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from flight import mekf as mekf_module
+from flight import quat
+from flight.mekf import Mekf
+from flight.mekf_config import BLOCK_NAMES
+from tests.mekf_truth import Truth, run
+
+core = pytest.importorskip("flight._mekf_core")
+
+N = 42
+
+
+def _spd(rng, n=N, scale=1.0):
+    a = rng.normal(size=(n, n))
+    return scale * (a @ a.T / n + 0.1 * np.eye(n))
+
+
+# ----------------------------------------------------------------- kernels
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_transition_is_phi_p_phi_t_plus_q(seed):
+    rng = np.random.default_rng(seed)
+    p = _spd(rng)
+    phi_top = rng.normal(size=(9, N))
+    phi_top[:, 9:18] = 0.0  # the measurement-bias columns are skipped: must not matter
+    qd = _spd(rng, 9, 1e-3)
+    phi = np.eye(N)
+    phi[:9] = phi_top
+    qfull = np.zeros((N, N))
+    qfull[:9, :9] = qd
+    want = phi @ p @ phi.T + qfull
+    core.transition(p, phi_top, qd, np.zeros((9, N)))
+    assert np.allclose(p, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    assert np.array_equal(p, p.T)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_accumulate_composes_transitions(seed):
+    """Two accumulated steps then one transition == two transitions."""
+    rng = np.random.default_rng(seed)
+    p0 = _spd(rng)
+    steps = [(rng.normal(size=(9, N)) * 0.3, _spd(rng, 9, 1e-3)) for _ in range(3)]
+    p_seq = p0.copy()
+    for phi_top, qd in steps:
+        core.transition(p_seq, phi_top, qd, np.zeros((9, N)))
+    acc = np.zeros((9, N))
+    acc[:, :9] = np.eye(9)
+    q_acc = np.zeros((9, 9))
+    for phi_top, qd in steps:
+        core.accumulate(phi_top, acc, q_acc, qd)
+    p_acc = p0.copy()
+    core.transition(p_acc, acc, q_acc, np.zeros((9, N)))
+    assert np.allclose(p_acc, p_seq, rtol=1e-11, atol=1e-11 * np.abs(p_seq).max())
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+@pytest.mark.parametrize("seed", range(3))
+def test_fuse_is_the_joseph_form(m, seed):
+    rng = np.random.default_rng(10 * m + seed)
+    p = _spd(rng)
+    h = np.zeros((m, N))
+    h[:, rng.choice(N, 8, replace=False)] = rng.normal(size=(m, 8))  # sparse, like ours
+    r = _spd(rng, m, 0.5)
+    y = rng.normal(size=m)
+    s_want = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s_want)
+    ikh = np.eye(N) - k @ h
+    p_want = ikh @ p @ ikh.T + k @ r @ k.T
+    nis_want = y @ np.linalg.solve(s_want, y)
+    ct, s, s_inv, kt = np.zeros((m, N)), np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, N))
+    dx, innov, sigma = np.zeros(N), np.zeros(3), np.zeros(3)
+    p0 = p.copy()
+    nis = core.fuse(p, h, r, y, 1e300, True, ct, s, s_inv, kt, dx, innov, sigma)
+    assert nis == pytest.approx(nis_want, rel=1e-10)
+    assert np.allclose(s, s_want, rtol=1e-12)
+    assert np.allclose(s_inv, np.linalg.inv(s_want), rtol=1e-9)
+    assert np.allclose(kt.T, k, rtol=1e-9, atol=1e-12)
+    assert np.allclose(dx, k @ y, rtol=1e-9, atol=1e-12)
+    assert np.allclose(p, p_want, rtol=1e-9, atol=1e-12 * np.abs(p_want).max())
+    assert np.array_equal(p, p.T)
+    assert np.allclose(innov[:m], y) and not innov[m:].any()
+    assert np.allclose(sigma[:m], np.sqrt(np.diag(s_want))) and not sigma[m:].any()
+    # above the threshold, or with apply False, nothing is written to P
+    for thr, apply in ((0.5 * nis_want, True), (1e300, False)):
+        p2 = p0.copy()
+        assert core.fuse(p2, h, r, y, thr, apply, ct, s, s_inv, kt, dx, innov, sigma) == \
+            pytest.approx(nis_want, rel=1e-10)
+        assert np.array_equal(p2, p0)
+
+
+def test_fuse_refuses_a_non_positive_definite_innovation_covariance():
+    p = np.eye(N)
+    h = np.zeros((3, N))
+    h[0, 0] = 1.0
+    r = -np.eye(3)  # S = H P H^T + R is indefinite
+    bufs = (np.zeros((3, N)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, N)), np.zeros(N),
+            np.zeros(3), np.zeros(3))
+    p0 = p.copy()
+    assert math.isnan(core.fuse(p, h, r, np.ones(3), 1e300, True, *bufs))
+    assert np.array_equal(p, p0)
+    r = np.eye(3) * np.nan
+    assert math.isnan(core.fuse(p, h, r, np.ones(3), 1e300, True, *bufs))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_cholesky_matches_lapack_and_detects_indefinite(seed):
+    rng = np.random.default_rng(seed)
+    p = _spd(rng)
+    lf = np.full((N, N), 7.0)
+    assert core.cholesky_ok(p, lf, np.zeros(N))
+    assert np.allclose(lf, np.linalg.cholesky(p), rtol=1e-11, atol=1e-13)
+    # indefinite: one eigenvalue flipped
+    w, v = np.linalg.eigh(p)
+    w[rng.integers(N)] = -1e-3
+    assert not core.cholesky_ok((v * w) @ v.T, lf, np.zeros(N))
+    bad = p.copy()
+    bad[5, 5] = np.nan
+    assert not core.cholesky_ok(bad, lf, np.zeros(N))
+    # states known exactly (zero prior and zero variance) are left out
+    z = p.copy()
+    z[[3, 17], :] = 0.0
+    z[:, [3, 17]] = 0.0
+    skip = np.zeros(N)
+    assert not core.cholesky_ok(z, lf, skip)
+    skip[[3, 17]] = 1.0
+    assert core.cholesky_ok(z, lf, skip)
+    keep = np.setdiff1d(np.arange(N), [3, 17])
+    want = np.linalg.cholesky(z[np.ix_(keep, keep)])
+    assert np.allclose(lf[np.ix_(keep, keep)], want, rtol=1e-11, atol=1e-13)
+
+
+def test_attitude_reset_is_g_p_g_transpose():
+    rng = np.random.default_rng(3)
+    p = _spd(rng)
+    h = rng.normal(size=3) * 0.05
+    g = np.eye(N)
+    g[6:9, 6:9] = np.eye(3) - quat.skew(h)
+    want = g @ p @ g.T
+    core.attitude_reset(p, 6, *h)
+    assert np.allclose(p, want, rtol=1e-13, atol=1e-15)
+
+
+def test_symmetrize():
+    a = np.random.default_rng(0).normal(size=(N, N))
+    want = 0.5 * (a + a.T)
+    core.symmetrize(a)
+    assert np.array_equal(a, want)
+
+
+def test_quaternion_model_against_quaternion_algebra():
+    """y = log(q_meas (x) (exp(b) (x) q)^-1) and R = J R J^T from flight.quat / numpy."""
+    rng = np.random.default_rng(8)
+    q = quat.normalize(rng.normal(size=4))
+    b = rng.normal(size=3) * 0.05
+    qm = quat.multiply(quat.from_rotvec(rng.normal(size=3) * 0.02),
+                       quat.multiply(quat.from_rotvec(b), q))
+    h, y, r = np.zeros((3, N)), np.zeros(3), np.zeros((3, 3))
+    core.quaternion_model(q, b, qm, h, 6, 9, y, r, 4e-4)
+    pred = quat.multiply(quat.from_rotvec(b), q)
+    want_y = quat.to_rotvec(quat.multiply(qm, quat.conjugate(pred)))
+    assert np.allclose(y, want_y, atol=1e-14)
+    assert np.allclose(h[:, 6:9], quat.to_dcm(quat.from_rotvec(b)), atol=1e-15)
+    j = h[:, 9:12]
+    assert np.allclose(r, 4e-4 * j @ j.T, rtol=1e-13)
+    # no b_q block: h = q, H_att = I, R untouched when r_var <= 0
+    r2 = np.diag([1e-4, 2e-4, 3e-4])
+    core.quaternion_model(q, b, qm, h, 6, -1, y, r2, -1.0)
+    assert np.allclose(y, quat.to_rotvec(quat.multiply(qm, quat.conjugate(q))), atol=1e-14)
+    assert np.array_equal(h[:, 6:9], np.eye(3))
+    assert np.array_equal(r2, np.diag([1e-4, 2e-4, 3e-4]))
+
+
+@pytest.mark.parametrize("call", [
+    lambda: core.transition(np.eye(5), np.zeros((9, 5)), np.zeros((9, 9)), np.zeros((9, 5))),
+    lambda: core.transition(np.eye(N), np.zeros((8, N)), np.zeros((9, 9)), np.zeros((9, N))),
+    lambda: core.transition(np.eye(N, dtype=np.float32), np.zeros((9, N)), np.zeros((9, 9)),
+                            np.zeros((9, N))),
+    lambda: core.symmetrize(np.eye(N)[:, :40]),
+    lambda: core.symmetrize(np.eye(N).T[::2]),
+    lambda: core.symmetrize([[1.0]]),
+    lambda: core.cholesky_ok(np.eye(N), np.eye(N), np.zeros(N - 1)),
+    lambda: core.attitude_reset(np.eye(N), 40, 0.0, 0.0, 0.0),
+    lambda: core.fuse(np.eye(N), np.zeros((4, N)), np.eye(4), np.zeros(4), 1.0, True,
+                      *([np.zeros(1)] * 7)),
+    lambda: core.symmetrize(np.eye(3)[None]),
+])
+def test_misuse_raises_a_clear_error_not_a_crash(call):
+    with pytest.raises((TypeError, ValueError)):
+        call()
+
+
+def test_read_only_output_is_refused():
+    p = np.eye(N)
+    p.flags.writeable = False
+    with pytest.raises(TypeError, match="writeable"):
+        core.symmetrize(p)
+
+
+# ----------------------------------------------------------------- the filter on both backends
+
+
+def _pair(**filt):
+    cfg = {"filter": {"blocks": list(BLOCK_NAMES), **filt}}
+    return (Mekf({**cfg, "filter": {**cfg["filter"], "kernels": "compiled"}}),
+            Mekf({**cfg, "filter": {**cfg["filter"], "kernels": "numpy"}}))
+
+
+def _fly_both(pair, seed, steps=1500):
+    """The same measurement sequence through both filters; every update kind, a gap, a restart."""
+    a, b = pair
+    rng = np.random.default_rng(seed)
+    truth = Truth(a, rng)
+    run(a, truth, duration_s=0.2, imu_hz=100.0)
+    b.restore_state(a.state())
+    b.eo = copy.deepcopy(a.eo)  # the same precession-nutation epoch: bit-identical frames
+    b._earth_t, b._earth_slow = math.nan, -1
+    b._update_earth(b.t_s)
+    b.counters.update(a.counters)
+    for kind in mekf_module.Meas:
+        sa, sb = a.innovation(kind), b.innovation(kind)
+        sb.accepted, sb.rejected = sa.accepted, sa.rejected
+    u_ref = np.array([0.3, -0.5, 0.81])
+    u_ref /= np.linalg.norm(u_ref)
+    cov = np.diag([4e-4, 6e-4, 5e-4])
+    t = a.t_s
+    for k in range(1, steps + 1):
+        dt = 0.05 if k == 700 else 0.01  # a coasted gap
+        t += dt
+        w, f = truth.imu(dt)
+        t_fix = t - dt  # the fix of the previous sample time: one sample of receiver latency
+        zp, zv = truth.gps(t_fix)
+        truth.advance(t)
+        qm = truth.quaternion(t)
+        u_b = quat.rotate(truth.q(t), u_ref) + rng.normal(0, 0.01, 3)
+        if k == 1000:
+            for m in (a, b):
+                m.request_reinit()
+        for m in (a, b):
+            m.propagate(t, w, f)
+            if k % 10 == 0:
+                m.update_gps_position(t_fix, zp)
+                m.update_gps_velocity(t_fix, zv, horizontal_only=(k % 20 == 0))
+            if k % 5 == 0:
+                m.update_quaternion(t, qm, "inertial", cov if k % 15 == 0 else None)
+            if k % 7 == 0:
+                m.update_vector(t, u_b, u_ref, 0.02)
+            if k % 50 == 0:
+                m.update_quaternion(t, quat.normalize([0.1, 0.0, 0.2, 0.97]), "ned")  # gated out
+    return a, b
+
+
+@pytest.mark.parametrize("mode", ["per_sample", "accumulated"])
+def test_both_backends_fly_the_same_filter(mode):
+    a, b = _fly_both(_pair(covariance_mode=mode, lever_arm_body_m=[0.05, -0.02, 0.1]), seed=4)
+    assert a.kernels == "compiled" and b.kernels == "numpy"
+    pa, pb = np.array(a.covariance), np.array(b.covariance)
+    assert np.abs(pa - pb).max() <= 1e-9 * np.abs(pa).max()
+    assert np.allclose(a.position_eci_m, b.position_eci_m, rtol=0, atol=1e-6)
+    assert np.allclose(a.velocity_eci_m_s, b.velocity_eci_m_s, rtol=0, atol=1e-9)
+    assert np.allclose(a.q_body_eci, b.q_body_eci, rtol=0, atol=1e-11)
+    for name in BLOCK_NAMES:  # rounding differences, amplified over 1500 steps: tiny vs sigma
+        diff = np.abs(a.sensor_error(name) - b.sensor_error(name))
+        assert np.all(diff <= 1e-6 * a.sigma(name)), name
+    assert a.counters == b.counters and a.counters["reinit_requests"] == 1
+    assert a.counters["gate_reinits"] == 0
+    assert a.counters["coasted"] == 1
+    for kind in mekf_module.Meas:
+        sa, sb = a.innovation(kind), b.innovation(kind)
+        assert (sa.accepted, sa.rejected) == (sb.accepted, sb.rejected)
+        assert sa.accepted > 0
+    assert int(a.status) == int(b.status)
+
+
+def test_reduced_layout_runs_the_same_on_both_backends():
+    pair = (Mekf({"filter": {"blocks": ["b_q", "b_g", "s_a"], "kernels": "compiled"}}),
+            Mekf({"filter": {"blocks": ["b_q", "b_g", "s_a"], "kernels": "numpy"}}))
+    a, b = _fly_both(pair, seed=6, steps=600)
+    assert a.n == 18
+    pa, pb = np.array(a.covariance), np.array(b.covariance)
+    assert np.abs(pa - pb).max() <= 1e-9 * np.abs(pa).max()
+    assert np.allclose(a.q_body_eci, b.q_body_eci, rtol=0, atol=1e-11)
+
+
+def test_compiled_requested_but_not_built_is_a_named_config_error(monkeypatch):
+    monkeypatch.setattr(mekf_module, "_core_module", None)
+    with pytest.raises(ValueError, match="filter.kernels"):
+        Mekf({"filter": {"kernels": "compiled"}})
+    assert Mekf({"filter": {"kernels": "auto"}}).kernels == "numpy"
+
+
+def test_unknown_backend_names_the_key():
+    with pytest.raises(Exception, match="kernels"):
+        Mekf({"filter": {"kernels": "fortran"}})
