@@ -142,41 +142,89 @@ static void quat_mul_unit(const double p[4], const double q[4], double out[4])
     out[0] = x; out[1] = y; out[2] = z; out[3] = w;
 }
 
+/* ------------------------------------------------------------------ gravity */
+
+/* Zonal gravity (m/s^2) as flight.gravity._accel_into, with the constants passed in
+ * gc = [GM (m^3/s^2), a (m), r_min (m), J_0 .. J_6] (built once from flight.gravity,
+ * so the numbers live in one place): the Legendre sums S_F = sum J_n s^n P'_{n+1},
+ * S_G = sum J_n s^n P'_n (s = a / |r|, u = pole . r / |r|) and
+ * g = -mu/r^3 ((1 - S_F) r + |r| S_G pole). NaN below r_min or for non-finite r. */
+static void gravity_accel(const double *gc, int degree, const double r[3], const double p[3],
+                          double out[3])
+{
+    double rho2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+    if (!(rho2 >= gc[2] * gc[2] && isfinite(rho2))) {
+        out[0] = out[1] = out[2] = NAN;
+        return;
+    }
+    double rho = sqrt(rho2);
+    double u = (p[0] * r[0] + p[1] * r[1] + p[2] * r[2]) / rho;
+    double s = gc[1] / rho, sn = s;
+    double p_prev = 1.0, p_k = u, d_prev = 0.0, d_k = 1.0, sf = 0.0, sg = 0.0;
+    for (int k = 1; k <= degree; k++) {
+        int c = 2 * k + 1;
+        double p_next = (c * u * p_k - k * p_prev) / (k + 1);
+        double d_next = d_prev + c * p_k;
+        if (k >= 2) {
+            double w = gc[3 + k] * sn;
+            sf += w * d_next;
+            sg += w * d_k;
+        }
+        sn *= s;
+        p_prev = p_k;
+        p_k = p_next;
+        d_prev = d_k;
+        d_k = d_next;
+    }
+    double mu_r3 = gc[0] / (rho2 * rho);
+    double f = -mu_r3 * (1.0 - sf), g = -mu_r3 * rho * sg;
+    for (int i = 0; i < 3; i++)
+        out[i] = f * r[i] + g * p[i];
+}
+
 /* ------------------------------------------------------------------ strapdown */
 
 PyDoc_STRVAR(strapdown_doc,
-"strapdown(xs, q, u7, omega_prev, g_eci, a_t, dfac, acc, h, have_prev)\n"
+"strapdown(xs, q, u7, omega_prev, g_eci, a_t, dfac, acc, h, have_prev, pole, grav, degree)\n"
 "\n"
 "One strapdown step of length h (s), in place: the same formulas as the numpy\n"
 "backend of Mekf._step. u7 = [f_hat (m/s^2), omega_hat (rad/s), 1] (body);\n"
 "theta is the trapezoidal rate over the step when have_prev, else omega h;\n"
 "q <- normalize(q(theta) (x) q) (JPL); specific force rotated at mid-step,\n"
-"A(q_mid)^T f ~ A^T (f + theta/2 x f); r, v in GCRF with the gravity g_eci\n"
-"(m/s^2) evaluated by the caller at r-. Writes a_t = A(q-)^T, the attitude\n"
+"A(q_mid)^T f ~ A^T (f + theta/2 x f); r, v in GCRF with the zonal gravity at\n"
+"r- (see gravity_accel; pole = ITRF z in GCRF, grav = [GM, a, r_min, J_0..J_6],\n"
+"degree 0..6), written to g_eci. Writes a_t = A(q-)^T, the attitude\n"
 "block A(dq) into dfac[6:9, 0:3], the inertial acceleration into acc and\n"
 "omega_hat into omega_prev (for the next step's trapezoid).");
 
 static PyObject *py_strapdown(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    Arr a[8] = {0};
-    enum { XS, Q, U7, WP, G, ATR, DF, ACC };
-    if (check_nargs(nargs, 10, "strapdown") < 0)
+    Arr a[10] = {0};
+    enum { XS, Q, U7, WP, G, ATR, DF, ACC, POLE, GRAV };
+    if (check_nargs(nargs, 13, "strapdown") < 0)
         return NULL;
     double h = PyFloat_AsDouble(args[8]);
     int have_prev = PyObject_IsTrue(args[9]);
-    if ((h == -1.0 && PyErr_Occurred()) || have_prev < 0)
+    long degree = PyLong_AsLong(args[12]);
+    if (PyErr_Occurred() || have_prev < 0)
         return NULL;
+    if (degree < 0 || degree > 6) {
+        PyErr_SetString(PyExc_ValueError, "strapdown: degree must be 0..6");
+        return NULL;
+    }
     if (arr_get(args[0], &a[XS], 1, -1, 1, 1, "xs") < 0 || a[XS].n0 < 6
         || arr_get(args[1], &a[Q], 1, 4, 1, 1, "q") < 0
         || arr_get(args[2], &a[U7], 1, 7, 1, 0, "u7") < 0
         || arr_get(args[3], &a[WP], 1, 3, 1, 1, "omega_prev") < 0
-        || arr_get(args[4], &a[G], 1, 3, 1, 0, "g_eci") < 0
+        || arr_get(args[4], &a[G], 1, 3, 1, 1, "g_eci") < 0
         || arr_get(args[5], &a[ATR], 2, 3, 3, 1, "a_t") < 0
         || arr_get(args[6], &a[DF], 2, 9, 9, 1, "dfac") < 0
-        || arr_get(args[7], &a[ACC], 1, 3, 1, 1, "acc") < 0) {
+        || arr_get(args[7], &a[ACC], 1, 3, 1, 1, "acc") < 0
+        || arr_get(args[10], &a[POLE], 1, 3, 1, 0, "pole") < 0
+        || arr_get(args[11], &a[GRAV], 1, 10, 1, 0, "grav") < 0) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "xs: expected at least 6 elements");
-        arr_release(a, 8);
+        arr_release(a, 10);
         return NULL;
     }
     double f[3], om[3], th[3], qm[4], A[9];
@@ -210,8 +258,16 @@ static PyObject *py_strapdown(PyObject *self, PyObject *const *args, Py_ssize_t 
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++)
             AT(a[DF], 6 + i, j) = adq[3 * i + j];
-    /* translation */
-    double acc[3] = {fi0 + AV(a[G], 0), fi1 + AV(a[G], 1), fi2 + AV(a[G], 2)};
+    /* translation, gravity at r- */
+    double rm[3] = {AV(a[XS], 0), AV(a[XS], 1), AV(a[XS], 2)}, pole[3], gc[10], g[3];
+    for (int i = 0; i < 3; i++)
+        pole[i] = AV(a[POLE], i);
+    for (int i = 0; i < 10; i++)
+        gc[i] = AV(a[GRAV], i);
+    gravity_accel(gc, (int)degree, rm, pole, g);
+    for (int i = 0; i < 3; i++)
+        AV(a[G], i) = g[i];
+    double acc[3] = {fi0 + g[0], fi1 + g[1], fi2 + g[2]};
     double hh = 0.5 * h * h;
     for (int i = 0; i < 3; i++) {
         double r = AV(a[XS], i), v = AV(a[XS], 3 + i);
@@ -220,7 +276,7 @@ static PyObject *py_strapdown(PyObject *self, PyObject *const *args, Py_ssize_t 
         AV(a[ACC], i) = acc[i];
         AV(a[WP], i) = om[i]; /* the rate of this sample, for the next trapezoid */
     }
-    arr_release(a, 8);
+    arr_release(a, 10);
     Py_RETURN_NONE;
 }
 

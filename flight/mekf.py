@@ -97,6 +97,10 @@ OMEGA_EARTH_RAD_S = 7.292115e-5
 BLOCK_SIZES = {"r": 3, "v": 3, "att": 3, "b_q": 3, "b_p": 3, "b_v": 3, "b_a": 3, "s_a": 3,
                "gamma_a": 6, "b_g": 3, "s_g": 3, "gamma_g": 6}
 
+_GRAVITY_CONSTANTS = np.array((gravity.GM_EARTH_M3_S2, gravity.A_EARTH_M,
+                               gravity.GRAVITY_MIN_RADIUS_M) + gravity.J_N)
+_GRAVITY_CONSTANTS.flags.writeable = False
+"""flight.gravity's constants for the compiled strapdown: [GM, a, r_min, J_0..J_6]."""
 _GRAVITY_GRADIENT_INTERVAL_S = 1.0  # gradient enters Phi as G*dt ~ 1e-8: refresh at 1 Hz
 _PD_CHECK_INTERVAL_S = 1.0  # full positive-definiteness check (in-place Cholesky)
 _INVARIANT_CHECK_INTERVAL_S = 0.1  # finiteness / unit-q / variance checks while propagating
@@ -622,12 +626,10 @@ class Mekf:
         ``om``, ``fh``: the corrected rate and specific force as float triples
         (default: read from the work arrays).
         """
-        if self._core is not None:
-            r0, r1, r2 = self._xs[0:3].tolist()
-            gravity.gravity_inertial((r0, r1, r2), self._pole_t, self.gravity_degree,
-                                     out=self._g_eci)
+        if self._core is not None:  # strapdown with gravity at r- in one call
             self._core.strapdown(self._xs, self.q, self._u7, self._omega_prev, self._g_eci,
-                                 self._a_t, self._dfac, self._acc_eci, h, self._have_prev)
+                                 self._a_t, self._dfac, self._acc_eci, h, self._have_prev,
+                                 self._pole, _GRAVITY_CONSTANTS, self.gravity_degree)
             if self._st & _REINIT:
                 return
             self._build_phi(h)

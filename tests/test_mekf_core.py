@@ -309,3 +309,35 @@ def test_compiled_requested_but_not_built_is_a_named_config_error(monkeypatch):
 def test_unknown_backend_names_the_key():
     with pytest.raises(Exception, match="kernels"):
         Mekf({"filter": {"kernels": "fortran"}})
+
+
+@pytest.mark.parametrize("degree", range(7))
+def test_strapdown_gravity_is_flight_gravity(degree):
+    """The compiled strapdown's gravity at r- equals flight.gravity (checked there against
+    an independent Legendre potential), for every degree; NaN below the Earth's surface."""
+    from flight import gravity
+
+    rng = np.random.default_rng(degree)
+    grav = mekf_module._GRAVITY_CONSTANTS
+    for _ in range(20):
+        r = rng.normal(size=3)
+        r *= rng.uniform(6.5e6, 4.2e7) / np.linalg.norm(r)
+        pole = np.append(rng.normal(0, 0.01, 2), 1.0)
+        pole /= np.linalg.norm(pole)
+        xs = np.concatenate([r, np.zeros(3)])
+        g = np.zeros(3)
+        core.strapdown(xs, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(7), np.zeros(3), g,
+                       np.zeros((3, 3)), np.zeros((9, 9)), np.zeros(3), 0.01, False, pole, grav,
+                       degree)
+        if degree >= 2:
+            want = gravity.gravity_inertial(r, pole, degree)
+        else:  # no zonal terms: the point mass
+            want = -gravity.GM_EARTH_M3_S2 * r / np.linalg.norm(r) ** 3
+        assert np.allclose(g, want, rtol=1e-13, atol=0)
+        # translation with f = 0: v = g h, r advanced by g h^2 / 2
+        assert np.allclose(xs[3:6], want * 0.01, rtol=1e-13)
+    xs = np.array([1e6, 0.0, 0.0, 0.0, 0.0, 0.0])
+    core.strapdown(xs, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(7), np.zeros(3), g,
+                   np.zeros((3, 3)), np.zeros((9, 9)), np.zeros(3), 0.01, False,
+                   np.array([0.0, 0.0, 1.0]), grav, degree)
+    assert np.all(np.isnan(g))
