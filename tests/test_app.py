@@ -29,6 +29,28 @@ ROOT = Path(__file__).resolve().parents[1]
 EMULATED = ROOT / "deploy" / "vehicle-pi-emulated.toml"
 
 
+@pytest.fixture(autouse=True)
+def _stop_checkpoint_writers(monkeypatch):
+    """Stop the checkpoint-writer thread of every App a test built and did not shut down.
+
+    Without it each such App leaves an idle thread for the rest of the session,
+    which other tests' tracemalloc windows would see (tracemalloc counts all
+    threads)."""
+    built = []
+    init = App.__init__
+
+    def tracking_init(self, *args, **kwargs):
+        built.append(self)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(App, "__init__", tracking_init)
+    yield
+    for app in built:
+        writer = getattr(app, "ckpt_writer", None)
+        if writer is not None:
+            writer.close()
+
+
 def raw_config(tmp_path, **overrides):
     raw = tomllib.loads(EMULATED.read_text())
     raw["vehicle"]["state_dir"] = str(tmp_path)
