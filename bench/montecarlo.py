@@ -1,6 +1,8 @@
 """Wall time of the 100-run Monte Carlo of the paper scenario, and the 1 -> 2 worker speed-up.
 
-Prints one JSON object. Baseline in the same run: one filter run in this
+Prints one JSON object, with the campaign's consistency figures (issue 6;
+``--runs 1000 --seed 1`` is the campaign of
+tests/test_hil_montecarlo.py::test_thousand_run_campaign_is_consistent). Baseline in the same run: one filter run in this
 process (the per-run cost the campaign parallelises). ``--runs`` and
 ``--repeats`` change the campaign size and the number of repeats (medians).
 The machine is shared: the JSON also gives the 1-minute load average at start
@@ -40,19 +42,21 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--speedup-runs", type=int, default=6)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     a = ap.parse_args()
     scn = load_scenario("paper")
+    seed = scn["scenario"]["seed"] if a.seed is None else a.seed
     context(scn)
     t_run, _ = median_s(lambda: simulate(scn, 0), 3)
     t1, _ = median_s(lambda: run_monte_carlo(scn, a.speedup_runs, 1, 1, progress=False), a.repeats)
     t2, _ = median_s(lambda: run_monte_carlo(scn, a.speedup_runs, 1, 2, progress=False), a.repeats)
     load0 = os.getloadavg()[0]
     cpu0 = _cpu_s()
-    t100, mc = median_s(lambda: run_monte_carlo(scn, a.runs, 1, 2, progress=False), a.repeats)
+    t100, mc = median_s(lambda: run_monte_carlo(scn, a.runs, seed, 2, progress=False), a.repeats)
     cpu100 = (_cpu_s() - cpu0) / a.repeats
     s = summarize(mc)
     print(json.dumps({
-        "scenario": "paper", "imu_hz": scn["rates"]["imu_hz"], "runs": a.runs,
+        "scenario": "paper", "imu_hz": scn["rates"]["imu_hz"], "runs": a.runs, "seed": seed,
         "montecarlo_wall_s_2_workers": round(t100, 2), "target_s": 30.0,
         "montecarlo_cpu_s": round(cpu100, 2),
         "load_avg_1min_start": round(load0, 2), "load_avg_1min_end": round(os.getloadavg()[0], 2),

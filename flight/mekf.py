@@ -224,6 +224,8 @@ class Mekf:
         self.max_consecutive_rejections = fcfg["max_consecutive_rejections"]
         self.gravity_degree = fcfg["gravity_degree"]
         self.accumulate = fcfg["covariance_mode"] == "accumulated"
+        # error dynamics linearised at the modelled true specific force (zero) in free fall
+        self.free_fall = fcfg["specific_force_linearisation"] == "free_fall"
         # hot-path backend: the compiled kernels or their numpy reference (same arithmetic)
         if fcfg["kernels"] == "compiled" and _core_module is None:
             raise ValueError("filter.kernels = 'compiled' but flight._mekf_core is not built "
@@ -295,6 +297,12 @@ class Mekf:
         self._u7[6] = 1.0
         self._f_hat = self._u7[0:3]
         self._omega_hat = self._u7[3:6]
+        # the point [f, omega_hat, 1] at which Phi is evaluated: _u7 itself, or in free
+        # fall the same with f at its modelled true value, zero (see _build_phi)
+        self._u7_lin = np.zeros(7)
+        self._u7_lin[6] = 1.0
+        self._omega_lin = self._u7_lin[3:6]
+        self._u_phi = self._u7_lin if self.free_fall else self._u7
         self._omega_prev = np.zeros(3)
         self._have_prev = False
         self._a_bi = np.zeros((3, 3))  # A(q): inertial -> body (updates, lever arm)
@@ -600,6 +608,8 @@ class Mekf:
             u = self._u7
             u[0], u[1], u[2] = fh
             u[3], u[4], u[5] = om
+        if self.free_fall:
+            np.copyto(self._omega_lin, self._omega_hat)
         nsub = 1
         if dt > 1.5 * self.dt_nominal_s:
             nsub = int(math.ceil(dt / self.dt_nominal_s))
@@ -715,6 +725,20 @@ class Mekf:
         (378 x 7) template gives both; the template's ``R`` part depends on h
         only (:func:`flight.mekf_kernels.transition_template`), its ``X`` part
         on ``K^-1`` (rebuilt by :meth:`_refresh_imu_correction`).
+
+        ``f`` in these Jacobians is the true specific force, at which
+        ``v_dot = A_true^T f + g`` is linearised (``A_true^T = A^T (I + [dalpha x])``
+        gives ``dv_dot = A^T df - A^T [f x] dalpha`` exactly to first order in
+        dalpha). With ``specific_force_linearisation = "measured"`` it is
+        estimated by the corrected sample; with ``"free_fall"`` (coasting in
+        orbit) by its model, zero (``u = _u7_lin``): there the sample is only
+        accelerometer bias error and white noise, and ``-A^T [f_hat x] dalpha``
+        evaluated at it couples attitude into velocity where the truth has no
+        coupling (``delta b_a x dalpha``, a product of estimation errors), which
+        gave the Monte Carlo spurious attitude information (docs/analysis.md,
+        issue 6). The s_a and gamma_a columns ``-K^-1 [diag f, J(f)]`` vanish
+        for the same reason. The nominal strapdown integrates the sample in both
+        modes, so b_a stays observable through GPS velocity.
         """
         phi = self.phi_top
         # A sample interval within 1e-9 of nominal (clock rounding) is taken as
@@ -729,10 +753,10 @@ class Mekf:
             self._ggrad_t = self.t_s
             self._build_gravity_block()
         if self._core is not None:  # the same three products in one call
-            self._core.build_phi(self._tpl, self._u7, self._tpl_out, self._a_t, self._dfac,
+            self._core.build_phi(self._tpl, self._u_phi, self._tpl_out, self._a_t, self._dfac,
                                  self._phi_out)
         else:
-            np.matmul(self._tpl, self._u7, out=self._tpl_out)  # R and X
+            np.matmul(self._tpl, self._u_phi, out=self._tpl_out)  # R and X
             np.matmul(self._a_t, self._rr, out=self._dfac_rv)  # rows r, v of D
             np.matmul(self._dfac, self._xfac, out=self._phi_out)
         if self._dense_runs is not None:  # reduced layout: copy the active columns

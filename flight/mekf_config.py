@@ -49,6 +49,12 @@ SCHEMA: dict[str, Any] = {
         "lever_arm_body_m": Field(list, [0.0, 0.0, 0.0], length=3, unit="m"),
         "max_gap_s": Field(float, 1.0, check=positive, unit="s"),
         "max_latency_s": Field(float, 0.5, check=positive, unit="s"),
+        "specific_force_linearisation": Field(
+            str, "measured", check=one_of("measured", "free_fall"),
+            doc="specific force at which the error dynamics are linearised: the corrected "
+                "accelerometer sample ('measured': ground, bench, thrusting) or the modelled "
+                "true specific force of free fall, zero ('free_fall': coasting in orbit, where "
+                "drag and radiation pressure are far below the accelerometer's resolution)"),
         "kernels": Field(str, "auto", check=one_of("auto", "compiled", "numpy"),
                          doc="hot-path backend: the compiled flight._mekf_core ('compiled'; "
                              "'auto' uses it when built) or the numpy reference ('numpy')"),
