@@ -103,6 +103,42 @@ static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *fn)
     return 0;
 }
 
+/* Dot product of two length-n float64 rows. With GCC/Clang vector extensions it keeps
+ * four partial sums in two 2-wide registers (SSE2 / NEON); the summation order differs
+ * from a plain loop only by rounding. */
+#if defined(__GNUC__)
+typedef double v2d __attribute__((vector_size(16), aligned(8)));
+static inline double dot(const double *a, const double *b, Py_ssize_t n)
+{
+    v2d s0 = {0.0, 0.0}, s1 = {0.0, 0.0};
+    Py_ssize_t k = 0;
+    for (; k + 4 <= n; k += 4) {
+        s0 += *(const v2d *)(a + k) * *(const v2d *)(b + k);
+        s1 += *(const v2d *)(a + k + 2) * *(const v2d *)(b + k + 2);
+    }
+    v2d t = s0 + s1;
+    double r = t[0] + t[1];
+    for (; k < n; k++)
+        r += a[k] * b[k];
+    return r;
+}
+#else
+static inline double dot(const double *a, const double *b, Py_ssize_t n)
+{
+    double d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
+    Py_ssize_t k = 0;
+    for (; k + 4 <= n; k += 4) {
+        d0 += a[k] * b[k];
+        d1 += a[k + 1] * b[k + 1];
+        d2 += a[k + 2] * b[k + 2];
+        d3 += a[k + 3] * b[k + 3];
+    }
+    for (; k < n; k++)
+        d0 += a[k] * b[k];
+    return (d0 + d1) + (d2 + d3);
+}
+#endif
+
 /* ------------------------------------------------------------------ scalar kernels
  * The same formulas as flight/mekf_kernels.py (dcm, rotvec_quat, quat_mul_unit). */
 
@@ -692,19 +728,15 @@ static PyObject *py_fuse(PyObject *self, PyObject *const *args, Py_ssize_t nargs
                 v += s[i * m + k] * kt[k][j];
             w[i][j] = v;
         }
-    /* P += W^T K^T - K C^T  (= -K C^T - C K^T + K S K^T), upper triangle mirrored */
+    /* P += W^T K^T - K C^T  (= -K C^T - C K^T + K S K^T), upper triangle mirrored; the
+     * inner loop runs along contiguous rows (vectorised) */
     for (Py_ssize_t i = 0; i < n; i++) {
-        double wi[3], ki[3];
-        for (int k = 0; k < m; k++) {
-            wi[k] = w[k][i];
-            ki[k] = kt[k][i];
-        }
         double *prow = p + i * n;
-        for (Py_ssize_t j = i; j < n; j++) {
-            double v = 0.0;
-            for (int k = 0; k < m; k++)
-                v += wi[k] * kt[k][j] - ki[k] * ct[k][j];
-            prow[j] += v;
+        for (int k = 0; k < m; k++) {
+            const double wi = w[k][i], ki = kt[k][i];
+            const double *ktk = kt[k], *ctk = ct[k];
+            for (Py_ssize_t j = i; j < n; j++)
+                prow[j] += wi * ktk[j] - ki * ctk[j];
         }
     }
     for (Py_ssize_t i = 1; i < n; i++)
@@ -1314,32 +1346,21 @@ static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_
                     l[i * n + j] = (i == j) ? 1.0 : 0.0;
     }
     /* column-oriented factorisation in place (j outer): L[i][j] = (L[i][j] - L[i][:j] . L[j][:j])
-     * / L[j][j] for i > j; the dot products with four partial sums */
+     * / L[j][j] for i > j */
     int ok = 1;
-    for (Py_ssize_t j = 0; j < n && ok; j++) {
-        const double *lj = l + j * n;
-        for (Py_ssize_t i = j; i < n; i++) {
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double *lj = l + j * n;
+        double d = lj[j] - dot(lj, lj, j);
+        if (!(d > 0.0 && isfinite(d))) {
+            ok = 0;
+            break;
+        }
+        d = sqrt(d);
+        lj[j] = d;
+        const double r = 1.0 / d; /* one division per column: divisions are slow */
+        for (Py_ssize_t i = j + 1; i < n; i++) {
             double *li = l + i * n;
-            double d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
-            Py_ssize_t k = 0;
-            for (; k + 4 <= j; k += 4) {
-                d0 += li[k] * lj[k];
-                d1 += li[k + 1] * lj[k + 1];
-                d2 += li[k + 2] * lj[k + 2];
-                d3 += li[k + 3] * lj[k + 3];
-            }
-            for (; k < j; k++)
-                d0 += li[k] * lj[k];
-            double v = li[j] - ((d0 + d1) + (d2 + d3));
-            if (i == j) {
-                if (!(v > 0.0 && isfinite(v))) {
-                    ok = 0;
-                    break;
-                }
-                l[j * n + j] = sqrt(v);
-            } else {
-                li[j] = v / lj[j];
-            }
+            li[j] = (li[j] - dot(li, lj, j)) * r;
         }
     }
     for (Py_ssize_t i = 0; i < n; i++)

@@ -1082,9 +1082,10 @@ class Mekf:
         sig = self.r_pos_var if sigma_m is None else sigma_m * sigma_m
         if not self._precheck(Meas.POSITION, t_s, math.isfinite(x0 + x1 + x2 + sig) and sig > 0):
             return False
-        self._flush()
+        if self._acc_pending:
+            self._flush()
         self._update_earth(t_s)
-        if self._reinit_take(0, r_ecef_m, t_s):
+        if self._st & _REINIT and self._reinit_take(0, r_ecef_m, t_s):
             return True
         h = self._h[2] = self._h_kind[Meas.POSITION]
         if self._core is not None:  # prediction, innovation, H and R in one call
@@ -1138,9 +1139,10 @@ class Mekf:
         sig = self.r_vel_var if sigma_m_s is None else sigma_m_s * sigma_m_s
         if not self._precheck(Meas.VELOCITY, t_s, math.isfinite(z0 + z1 + z2 + sig) and sig > 0):
             return False
-        self._flush()
+        if self._acc_pending:
+            self._flush()
         self._update_earth(t_s)
-        if self._reinit_take(1, v_ecef_m_s, t_s):
+        if self._st & _REINIT and self._reinit_take(1, v_ecef_m_s, t_s):
             return True
         h3 = self._h_kind[Meas.VELOCITY]
         y3 = self._y[2]
@@ -1227,7 +1229,8 @@ class Mekf:
             finite = False
         if not self._precheck(Meas.QUATERNION, t_s, finite):
             return False
-        self._flush()
+        if self._acc_pending:
+            self._flush()
         qi = self._q_meas_i
         e = 1.0 / math.sqrt(nq)  # |q| within 1e-3 of 1 (checked above)
         qi[0], qi[1], qi[2], qi[3] = q0 * e, q1 * e, q2 * e, q3 * e
@@ -1248,7 +1251,7 @@ class Mekf:
             np.matmul(self._ned.T, rot.T, out=self._a_ned_eci)
             quat.from_dcm(self._a_ned_eci, out=self._q_ned_eci)
             quat.multiply(qi, self._q_ned_eci, out=qi)
-        if self._reinit_take(2, qi, t_s):
+        if self._st & _REINIT and self._reinit_take(2, qi, t_s):
             return True
         ia = self.index["att"].start
         use_b = self.active["b_q"]
@@ -1315,7 +1318,8 @@ class Mekf:
         if nb < 1e-12 or nr < 1e-12:
             self._reject(Meas.VECTOR, Reject.GEOMETRY)
             return False
-        self._flush()
+        if self._acc_pending:
+            self._flush()
         if self._core is not None:  # prediction, tangent basis, innovation, H, R in one call
             self._core.vector_model(self.q, self._h[1], self.index["att"].start, self._y[1],
                                     self._r_meas[1], self._proj, sigma_rad * sigma_rad,
