@@ -154,6 +154,12 @@ def soak_app(scn, duration_s: float, work, seed: int) -> dict:
            "store_records": app.telemetry.store.next, "imu_errors": c["imu_errors"],
            "fixes": c["fixes"], "gps_epochs_sent": world.fixes_sent,
            "divergences": mc["divergences"], "reinitializations": mc["reinitializations"],
+           # what asked for them (each should stay 0 in a nominal flight)
+           "reinit_causes": {"upset_reinits": c["upset_reinits"],
+                             "gyro_suspect": c["gyro_suspect"],
+                             "imu_gap_reinits": c["imu_gap_reinits"],
+                             "gate_reinits": mc["gate_reinits"],
+                             "upset_bits": dict(app.guard.detections) if app.guard else {}},
            "world_chunks": world.chunks_built, "crashes": crashes,
            "task_exceptions": dict(errs.counts)}
     if exc_txt:
