@@ -226,6 +226,8 @@ class Mekf:
         self.accumulate = fcfg["covariance_mode"] == "accumulated"
         # error dynamics linearised at the modelled true specific force (zero) in free fall
         self.free_fall = fcfg["specific_force_linearisation"] == "free_fall"
+        # the rate at which the gyro s/gamma columns of Phi are evaluated: averaged over tau
+        self.rate_tau_s = fcfg["rate_linearisation_tau_s"]
         # hot-path backend: the compiled kernels or their numpy reference (same arithmetic)
         if fcfg["kernels"] == "compiled" and _core_module is None:
             raise ValueError("filter.kernels = 'compiled' but flight._mekf_core is not built "
@@ -297,12 +299,13 @@ class Mekf:
         self._u7[6] = 1.0
         self._f_hat = self._u7[0:3]
         self._omega_hat = self._u7[3:6]
-        # the point [f, omega_hat, 1] at which Phi is evaluated: _u7 itself, or in free
-        # fall the same with f at its modelled true value, zero (see _build_phi)
+        # the point [f, omega, 1] at which Phi is evaluated: _u7 itself, or _u7_lin with
+        # f at its modelled true value in free fall (zero) and/or omega averaged over
+        # rate_tau_s (see _build_phi and _update_linearisation_point)
         self._u7_lin = np.zeros(7)
         self._u7_lin[6] = 1.0
         self._omega_lin = self._u7_lin[3:6]
-        self._u_phi = self._u7_lin if self.free_fall else self._u7
+        self._u_phi = self._u7_lin if (self.free_fall or self.rate_tau_s > 0.0) else self._u7
         self._omega_prev = np.zeros(3)
         self._have_prev = False
         self._a_bi = np.zeros((3, 3))  # A(q): inertial -> body (updates, lever arm)
@@ -608,8 +611,8 @@ class Mekf:
             u = self._u7
             u[0], u[1], u[2] = fh
             u[3], u[4], u[5] = om
-        if self.free_fall:
-            np.copyto(self._omega_lin, self._omega_hat)
+        if self._u_phi is self._u7_lin:
+            self._update_linearisation_point(dt)
         nsub = 1
         if dt > 1.5 * self.dt_nominal_s:
             nsub = int(math.ceil(dt / self.dt_nominal_s))
@@ -629,6 +632,32 @@ class Mekf:
             self._inv_check_t = self.t_s
             self._check_invariants(periodic=True)
         return _status_word(self._st)
+
+    def _update_linearisation_point(self, dt: float) -> None:
+        """``_u7_lin`` from the corrected sample ``_u7`` (when Phi is not evaluated at it).
+
+        * ``f``: zero in free fall, else the sample's.
+        * ``omega``: with ``rate_tau_s = tau > 0``, the exponential average
+          ``w_bar += dt / (tau + dt) (w - w_bar)`` of the corrected rate, restarted at
+          the sample after an initialisation, a time jump or a coasted gap. The
+          gyro scale-factor and misalignment columns of Phi, ``-K^-1 [diag w, J(w)]``,
+          are the sensitivity to the *true* rate; the sample adds its white noise
+          (0.175 rad/s per sample in the paper scenario, against a true rate near
+          zero after the de-tumble), which the Jacobian then treats as signal: the
+          scale-factor estimate drifts at rest (found by the 24 h soak, issue 11).
+          The averaged rate carries sqrt(tau/dt) times less noise, at the cost of
+          lagging a manoeuvre by about tau. Otherwise the sample's rate.
+        """
+        u, ul = self._u7, self._u7_lin
+        w0, w1, w2 = self._omega_hat.tolist()
+        if self.rate_tau_s > 0.0 and self._have_prev:
+            a = dt / (self.rate_tau_s + dt)
+            l0, l1, l2 = self._omega_lin.tolist()
+            ul[3], ul[4], ul[5] = l0 + a * (w0 - l0), l1 + a * (w1 - l1), l2 + a * (w2 - l2)
+        else:
+            ul[3], ul[4], ul[5] = w0, w1, w2
+        if not self.free_fall:
+            ul[0], ul[1], ul[2] = u[0], u[1], u[2]
 
     def _step(self, h: float, om=None, fh=None) -> None:
         """One strapdown step of length ``h`` (s) and its covariance.
@@ -1526,7 +1555,7 @@ class Mekf:
     # ------------------------------------------------------------------ state transfer
 
     _STATE_ARRAYS = ("r", "v", "q", "P", "b_q", "b_p", "b_v", "b_a", "s_a", "gamma_a", "b_g",
-                     "s_g", "gamma_g", "_omega_prev", "_phi_acc", "_q_acc", "_ggrad")
+                     "s_g", "gamma_g", "_omega_prev", "_phi_acc", "_q_acc", "_ggrad", "_u7_lin")
     _STATE_TIMES = ("_ggrad_t", "_pd_check_t", "_inv_check_t")
 
     def state(self) -> dict[str, Any]:
@@ -1548,6 +1577,8 @@ class Mekf:
         if int(st["n"]) != self.n:
             raise ValueError(f"restore_state: state has {st['n']} error states, filter has {self.n}")
         for k in self._STATE_ARRAYS:
+            if k == "_u7_lin" and k not in st:  # saved before the averaged rate existed:
+                continue  # the average restarts at the next sample
             src = np.asarray(st[k], dtype=float)
             dst = getattr(self, k)
             if src.shape != dst.shape:

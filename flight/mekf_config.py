@@ -55,6 +55,11 @@ SCHEMA: dict[str, Any] = {
                 "accelerometer sample ('measured': ground, bench, thrusting) or the modelled "
                 "true specific force of free fall, zero ('free_fall': coasting in orbit, where "
                 "drag and radiation pressure are far below the accelerometer's resolution)"),
+        "rate_linearisation_tau_s": Field(
+            float, 0.0, check=non_negative, unit="s",
+            doc="time constant of the exponential average of the corrected rate at which the "
+                "gyro scale-factor and misalignment columns of Phi are evaluated (0: the "
+                "sample itself, whose white noise then enters the Jacobian)"),
         "kernels": Field(str, "auto", check=one_of("auto", "compiled", "numpy"),
                          doc="hot-path backend: the compiled flight._mekf_core ('compiled'; "
                              "'auto' uses it when built) or the numpy reference ('numpy')"),

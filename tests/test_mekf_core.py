@@ -341,3 +341,35 @@ def test_strapdown_gravity_is_flight_gravity(degree):
                    np.zeros((3, 3)), np.zeros((9, 9)), np.zeros(3), 0.01, False,
                    np.array([0.0, 0.0, 1.0]), grav, degree)
     assert np.all(np.isnan(g))
+
+
+def test_averaged_rate_is_the_linearisation_point_of_the_gyro_columns():
+    """rate_linearisation_tau_s: the gyro scale-factor / misalignment columns of Phi are
+    -h K^-1 [diag w_bar, J(w_bar)] mapped through A(dq) with w_bar the exponential average
+    w_bar += dt/(tau+dt) (w - w_bar), restarted at the sample after a time jump; the
+    nominal attitude still integrates the sample (both backends)."""
+    tau, dt = 2.0, 0.01
+    for kernels in ("compiled", "numpy"):
+        a = Mekf({"filter": {"rate_linearisation_tau_s": tau, "kernels": kernels}})
+        b = Mekf({"filter": {"kernels": kernels}})  # the sample
+        for m in (a, b):
+            m.initialize(0.0, [7e6, 0.0, 0.0], [0.0, 7.5e3, 0.0], [0.0, 0.0, 0.0, 1.0])
+        w1, w2 = np.array([0.1, -0.2, 0.05]), np.array([0.3, 0.1, -0.1])
+        for m in (a, b):
+            m.propagate(dt, w1, np.zeros(3))  # first sample: the average starts at it
+        assert np.allclose(a._omega_lin, w1, atol=1e-15)
+        for m in (a, b):
+            m.propagate(2 * dt, w2, np.zeros(3))
+        want = w1 + dt / (tau + dt) * (w2 - w1)
+        assert np.allclose(a._omega_lin, want, rtol=1e-13)
+        assert np.array_equal(a.q_body_eci, b.q_body_eci)  # same nominal
+        # Phi's gyro sensitivity at w_bar vs at the sample: the s_g columns scale with the rate
+        sg = a.index["s_g"]
+        att = a.index["att"]
+        ratio = a.phi_top[att, sg].diagonal() / b.phi_top[att, sg].diagonal()
+        assert np.allclose(ratio, want / w2, rtol=1e-9)
+        assert np.allclose(a.phi_top[:, a.index["b_g"]], b.phi_top[:, b.index["b_g"]])
+        # a time jump restarts the average at the next sample
+        a.propagate(10.0, w1, np.zeros(3))
+        a.propagate(10.0 + dt, w2, np.zeros(3))
+        assert np.allclose(a._omega_lin, w2, atol=1e-15)
