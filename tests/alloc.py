@@ -21,15 +21,13 @@ def measure(fn, cycles=1000, attempts=3):
     by an earlier test (an idle checkpoint writer finishing a late write, a
     ground-station receiver) can add a few hundred bytes to one window. A real
     per-cycle allocation shows in every window, so the smallest figures are
-    kept; the first clean window returns at once.
+    kept (net and peak each the smallest over all windows).
     """
     best_net, best_peak = None, None
-    for _ in range(max(attempts, 1)):
+    for _ in range(max(attempts, 1)):  # every window: a thread can spoil the peak of any one
         net, peak = _measure_once(fn, cycles)
         best_net = net if best_net is None else min(best_net, net)
         best_peak = peak if best_peak is None else min(best_peak, peak)
-        if best_net <= 64:
-            break
     return best_net, best_peak
 
 
