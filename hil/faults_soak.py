@@ -21,13 +21,9 @@ would take ~55 min of one core) while the filter alone runs ~200x:
     normalisation, biases, time bookkeeping.
 
 Checks, both parts, every simulated second: the covariance is positive
-definite (numpy Cholesky, independent of the filter's own check). The
-attitude error against the truth is compared with 3 sigma every second and
-*reported* (``attitude_outside_3sigma_s``, ``attitude_worst_sigma``), not
-part of the pass: over hours the filter's sigma of the quaternion-measurement
-bias b_q shrinks while its error does not (spurious information in a weakly
-observable direction, docs/faults.md), which is a filter-consistency figure
-(issue 6), not a failure of the flight software the soak is for.
+definite (numpy Cholesky, independent of the filter's own check) and the
+attitude error against the truth is within 3 sigma (a part passes with at
+most 2 % of the seconds outside: 3 axes at 3 sigma exceed ~0.8 % of the time).
 Memory (:class:`MemWatch`): ``tracemalloc`` in 20 s windows spread over the
 run, *flat* when no window keeps more than ``max_growth_bytes`` (a leak of one
 float per IMU sample keeps ~64 kB per window), and the resident size grows by
@@ -256,9 +252,8 @@ def run_soak(scn, *, quick: bool, seed: int, work, trials=None, app_s: float | N
         ok = (d["crashes"] == 0 and d["not_pd"] == 0 and d["heap_growth_bytes"] < max_growth_bytes
               and d["rss_growth_bytes"] < max_rss_growth_bytes
               and d.get("slips", 0) == 0 and d["divergences"] == 0
-              and d["reinitializations"] == 0 and d.get("imu_errors", 0) == 0)
-        d["attitude_outside_3sigma_fraction"] = round(
-            d["attitude_outside_3sigma_s"] / max(d["pd_checks"], 1), 4)
+              and d["reinitializations"] == 0 and d.get("imu_errors", 0) == 0
+              and d["attitude_outside_3sigma_s"] <= 0.02 * d["pd_checks"])
         d["passed"] = ok
         res.recovered += ok
         res.details[part] = d
