@@ -1,8 +1,6 @@
 """Wall time of the 100-run Monte Carlo of the paper scenario, and the 1 -> 2 worker speed-up.
 
-Prints one JSON object, with the campaign's consistency figures (issue 6;
-``--runs 1000 --seed 1`` is the campaign of
-tests/test_hil_montecarlo.py::test_thousand_run_campaign_is_consistent). Baseline in the same run: one filter run in this
+Prints one JSON object, with the campaign's consistency figures (issue 6). Baseline in the same run: one filter run in this
 process (the per-run cost the campaign parallelises). ``--runs`` and
 ``--repeats`` change the campaign size and the number of repeats (medians).
 The machine is shared: the JSON also gives the 1-minute load average at start
