@@ -414,6 +414,36 @@ static PyObject *py_build_phi(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_RETURN_NONE;
 }
 
+PyDoc_STRVAR(attitude_block_doc,
+"attitude_block(dfac, w, h)\n"
+"\n"
+"dfac[6:9, 0:3] = A(q(theta)) = exp(-[theta x]) with theta = w h: the attitude\n"
+"rows of the transition factor at the rate w (3, rad/s) instead of the\n"
+"strapdown's sample (Mekf._build_phi, filter.attitude_linearisation_tau_s).");
+
+static PyObject *py_attitude_block(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Arr a[2] = {0};
+    if (check_nargs(nargs, 3, "attitude_block") < 0)
+        return NULL;
+    double h = PyFloat_AsDouble(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (arr_get(args[0], &a[0], 2, 9, 9, 1, "dfac") < 0
+        || arr_get(args[1], &a[1], 1, 3, 1, 0, "w") < 0) {
+        arr_release(a, 2);
+        return NULL;
+    }
+    double dq[4], adq[9];
+    rotvec_quat(AV(a[1], 0) * h, AV(a[1], 1) * h, AV(a[1], 2) * h, dq);
+    dcm(dq, adq);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(a[0], 6 + i, j) = adq[3 * i + j];
+    arr_release(a, 2);
+    Py_RETURN_NONE;
+}
+
 /* ------------------------------------------------------------------ covariance transition */
 
 PyDoc_STRVAR(transition_doc,
@@ -766,19 +796,22 @@ static void reset_rows_cols(double *p, Py_ssize_t n, Py_ssize_t i0, double h0, d
 }
 
 PyDoc_STRVAR(correct_doc,
-"correct(xs, dx, q, P, i_att)\n"
+"correct(xs, dx, q, P, i_att[, jacobian=True])\n"
 "\n"
 "Mekf._apply_correction in one call: xs += dx (r, v and every estimated\n"
 "block; the attitude slot i_att..i_att+2 is scratch and zeroed); the attitude\n"
-"reset of the paper's eq. 1, q <- normalize([dalpha/2; 1] (x) q); and the\n"
-"covariance reset Jacobian G = I - [dalpha/2 x] on the attitude rows and\n"
-"columns of P (see attitude_reset).");
+"reset of the paper's eq. 1, q <- normalize([dalpha/2; 1] (x) q); and, when\n"
+"jacobian is true, the covariance reset Jacobian G = I - [dalpha/2 x] on the\n"
+"attitude rows and columns of P (see attitude_reset); else P is untouched.");
 
 static PyObject *py_correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Arr a[4] = {0};
     enum { XS, DX, Q, P };
-    if (check_nargs(nargs, 5, "correct") < 0)
+    if (nargs != 6 && check_nargs(nargs, 5, "correct") < 0)
+        return NULL;
+    int exact = nargs == 6 ? PyObject_IsTrue(args[5]) : 1;
+    if (exact < 0)
         return NULL;
     Py_ssize_t i0 = PyLong_AsSsize_t(args[4]);
     if (i0 == -1 && PyErr_Occurred())
@@ -807,7 +840,8 @@ static PyObject *py_correct(PyObject *self, PyObject *const *args, Py_ssize_t na
     quat_mul_unit(dq, q, out);
     for (int i = 0; i < 4; i++)
         AV(a[Q], i) = out[i];
-    reset_rows_cols(a[P].p, n, i0, h0, h1, h2);
+    if (exact)
+        reset_rows_cols(a[P].p, n, i0, h0, h1, h2);
     arr_release(a, 4);
     Py_RETURN_NONE;
 }
@@ -1376,6 +1410,8 @@ static PyMethodDef methods[] = {
     {"strapdown", (PyCFunction)(void (*)(void))py_strapdown, METH_FASTCALL, strapdown_doc},
     {"imu_sample", (PyCFunction)(void (*)(void))py_imu_sample, METH_FASTCALL, imu_sample_doc},
     {"build_phi", (PyCFunction)(void (*)(void))py_build_phi, METH_FASTCALL, build_phi_doc},
+    {"attitude_block", (PyCFunction)(void (*)(void))py_attitude_block, METH_FASTCALL,
+     attitude_block_doc},
     {"transition", (PyCFunction)(void (*)(void))py_transition, METH_FASTCALL, transition_doc},
     {"accumulate", (PyCFunction)(void (*)(void))py_accumulate, METH_FASTCALL, accumulate_doc},
     {"fuse", (PyCFunction)(void (*)(void))py_fuse, METH_FASTCALL, fuse_doc},
