@@ -226,8 +226,17 @@ class Mekf:
         self.accumulate = fcfg["covariance_mode"] == "accumulated"
         # error dynamics linearised at the modelled true specific force (zero) in free fall
         self.free_fall = fcfg["specific_force_linearisation"] == "free_fall"
-        # the rate at which the gyro s/gamma columns of Phi are evaluated: averaged over tau
+        # the body rate at which Phi's attitude block and gyro s/gamma columns are
+        # evaluated (0: the sample; else the estimator of _update_linearisation_point)
         self.rate_tau_s = fcfg["rate_linearisation_tau_s"]
+        self.rate_quiet_s = fcfg["rate_quiet_s"]
+        self.rate_memory_s = fcfg["rate_memory_s"]
+        # a rate change: the fast average leaves the slow mean by rate_change_sigma of
+        # its sigmas, sigma_sample / sqrt(n_f) = q_g / sqrt(n_f dt) (rad/s)
+        self._rate_change = (fcfg["rate_change_sigma"]
+                             * cfg["process_noise"]["gyro_rad_s_per_sqrt_hz"])
+        # covariance reset Jacobian of the attitude reset: G = I - [da/2 x], or I
+        self.reset_jacobian = fcfg["attitude_covariance_reset"] == "jacobian"
         # hot-path backend: the compiled kernels or their numpy reference (same arithmetic)
         if fcfg["kernels"] == "compiled" and _core_module is None:
             raise ValueError("filter.kernels = 'compiled' but flight._mekf_core is not built "
@@ -300,11 +309,19 @@ class Mekf:
         self._f_hat = self._u7[0:3]
         self._omega_hat = self._u7[3:6]
         # the point [f, omega, 1] at which Phi is evaluated: _u7 itself, or _u7_lin with
-        # f at its modelled true value in free fall (zero) and/or omega averaged over
-        # rate_tau_s (see _build_phi and _update_linearisation_point)
+        # f at its modelled true value in free fall (zero) and/or omega the estimated
+        # true rate (see _update_linearisation_point)
         self._u7_lin = np.zeros(7)
         self._u7_lin[6] = 1.0
         self._omega_lin = self._u7_lin[3:6]
+        # rate estimator: fast average and its sample count (0: restart at the next
+        # sample), slow mean and its count, time of the last change (s), quiet (0/1)
+        self._rate_fast = np.zeros(3)
+        self._rate_slow = np.zeros(3)
+        self._rate_k = 0.0
+        self._rate_n = 0.0
+        self._rate_change_t = -math.inf
+        self._rate_quiet = 0.0
         self._u_phi = self._u7_lin if (self.free_fall or self.rate_tau_s > 0.0) else self._u7
         self._omega_prev = np.zeros(3)
         self._have_prev = False
@@ -637,23 +654,87 @@ class Mekf:
         """``_u7_lin`` from the corrected sample ``_u7`` (when Phi is not evaluated at it).
 
         * ``f``: zero in free fall, else the sample's.
-        * ``omega``: with ``rate_tau_s = tau > 0``, the exponential average
-          ``w_bar += dt / (tau + dt) (w - w_bar)`` of the corrected rate, restarted at
-          the sample after an initialisation, a time jump or a coasted gap. The
-          gyro scale-factor and misalignment columns of Phi, ``-K^-1 [diag w, J(w)]``,
-          are the sensitivity to the *true* rate; the sample adds its white noise
-          (0.175 rad/s per sample in the paper scenario, against a true rate near
-          zero after the de-tumble), which the Jacobian then treats as signal: the
-          scale-factor estimate drifts at rest (found by the 24 h soak, issue 11).
-          The averaged rate carries sqrt(tau/dt) times less noise, at the cost of
-          lagging a manoeuvre by about tau. Otherwise the sample's rate.
+        * ``omega``: with ``rate_tau_s > 0`` the estimate of the true rate below;
+          else the sample's. Used for the attitude block of Phi and for the gyro
+          scale-factor and misalignment columns (:meth:`_build_phi`).
+
+        Why not the sample. Both are sensitivities to the *true* rate: the attitude
+        error turns with the true body (``exp(da+) = q(w h) exp(da) q(-w_hat h)``,
+        so ``Phi_aa = exp(-[w h x])``), and the gyro columns are
+        ``-K^-1 [diag w, J(w)]``. The sample is the true rate plus white noise
+        (0.175 rad/s per sample in the paper scenario, against a true rate of zero
+        after the de-tumble), which the Jacobians then treat as signal:
+
+        * the attitude block turned the attitude error by the noise against the
+          derived-quaternion bias ``b_q``, which is fixed in the body. At rest only
+          ``dalpha + b_q`` is observable, yet the turning made the two look
+          separable: the b_q sigma shrank while its error did not, and over hours
+          the attitude became overconfident (issue 5; docs/mekf.md "Rate
+          linearisation"; tests/test_mekf_rate_linearisation.py);
+        * the scale-factor estimate drifted at rest (the 24 h soak, issue 11).
+
+        The estimator (a piecewise-constant rate observed in white noise of
+        ``sigma = q_g / sqrt(dt)`` per sample, ``q_g`` the configured gyro noise):
+
+        * a fast average ``w_f += a_k (w - w_f)``, ``a_k = max(1/k, dt / (tau + dt))``
+          over the k samples since its start (``tau = rate_linearisation_tau_s``):
+          the running mean until it reaches an exponential average of time constant
+          tau (lag about tau; ``n_f = min(k, (2 - a) / a)`` samples' worth, noise
+          ``sigma / sqrt(n_f)``);
+        * a slow running mean ``w_s`` of the samples, over at most ``rate_memory_s``;
+        * a change: any axis of ``w_f - w_s`` beyond ``rate_change_sigma`` times
+          ``sigma / sqrt(n_f)``; the slow mean restarts at ``w_f``, weighted as
+          ``n_f`` samples;
+        * the estimate is ``w_f`` until no change has been seen for
+          ``rate_quiet_s``; then the slow mean restarts once more at the settled
+          ``w_f`` (so the lag of the fast average at the last change is not
+          carried into it) and is the estimate from then on.
+
+        A manoeuvre is followed within about tau (a fixed average long enough for
+        rest lags the paper's 30 s de-tumble badly: tau = 3 s already costs the
+        60 s Monte Carlo its consistency), and a body at rest or spinning
+        steadily is linearised at a mean over up to ``rate_memory_s``
+        (0.175 rad/s / sqrt(60000) = 7e-4 rad/s at the defaults). Everything
+        restarts at the sample after an initialisation, a time jump or a coasted
+        gap. Scalar float code: ~1 us per sample.
         """
         u, ul = self._u7, self._u7_lin
         w0, w1, w2 = self._omega_hat.tolist()
-        if self.rate_tau_s > 0.0 and self._have_prev:
-            a = dt / (self.rate_tau_s + dt)
-            l0, l1, l2 = self._omega_lin.tolist()
-            ul[3], ul[4], ul[5] = l0 + a * (w0 - l0), l1 + a * (w1 - l1), l2 + a * (w2 - l2)
+        if self.rate_tau_s > 0.0:
+            f, sl = self._rate_fast, self._rate_slow
+            t = self.t_s + dt  # this sample's time
+            if self._have_prev and self._rate_k > 0.0:
+                k = self._rate_k = self._rate_k + 1.0
+                a = max(1.0 / k, dt / (self.rate_tau_s + dt))
+                n_f = min(k, (2.0 - a) / a)
+                f0, f1, f2 = f.tolist()
+                f0, f1, f2 = f0 + a * (w0 - f0), f1 + a * (w1 - f1), f2 + a * (w2 - f2)
+                s0, s1, s2 = sl.tolist()
+                lim = self._rate_change / math.sqrt(n_f * dt)
+                if abs(f0 - s0) > lim or abs(f1 - s1) > lim or abs(f2 - s2) > lim:
+                    s0, s1, s2 = f0, f1, f2
+                    self._rate_n = n_f
+                    self._rate_change_t = t
+                    self._rate_quiet = 0.0
+                elif not self._rate_quiet and t - self._rate_change_t >= self.rate_quiet_s:
+                    s0, s1, s2 = f0, f1, f2  # settled: the slow mean starts from it
+                    self._rate_n = n_f
+                    self._rate_quiet = 1.0
+                else:
+                    n = self._rate_n = min(self._rate_n + 1.0, self.rate_memory_s / dt)
+                    b = 1.0 / n
+                    s0, s1, s2 = s0 + b * (w0 - s0), s1 + b * (w1 - s1), s2 + b * (w2 - s2)
+            else:
+                f0, f1, f2 = s0, s1, s2 = w0, w1, w2
+                self._rate_k = self._rate_n = 1.0
+                self._rate_change_t = t
+                self._rate_quiet = 0.0
+            f[0], f[1], f[2] = f0, f1, f2
+            sl[0], sl[1], sl[2] = s0, s1, s2
+            if self._rate_quiet:
+                ul[3], ul[4], ul[5] = s0, s1, s2
+            else:
+                ul[3], ul[4], ul[5] = f0, f1, f2
         else:
             ul[3], ul[4], ul[5] = w0, w1, w2
         if not self.free_fall:
@@ -739,7 +820,9 @@ class Mekf:
         plus the second-order path of gyro errors into v and r through the
         attitude within the step (-h/2 and -h^2/6 times A^T [f x] h S_g), which
         matters on the ground where f = g. With ``da, dw = -K^-1 [I, diag(x), J(x)] d[b, s, gamma]`` (flight.imu_model).
-        The attitude block uses the exact ``A(dq) = exp(-[theta x])``.
+        The attitude block uses the exact ``A(dq) = exp(-[theta x])``, with theta the
+        step's rotation by the sample's rate or, with ``rate_linearisation_tau_s``, by
+        the estimated attitude's averaged rate (:meth:`_update_linearisation_point`).
 
         Evaluation (chosen by benchmark: three numpy calls instead of ~30): the
         attitude and IMU columns are ``D X`` with
@@ -781,6 +864,14 @@ class Mekf:
             gravity.gravity_gradient(self.r, self._pole, self.gravity_degree, out=self._ggrad)
             self._ggrad_t = self.t_s
             self._build_gravity_block()
+        if self.rate_tau_s > 0.0:  # A(dq) of D at the estimated rate, not the sample's
+            if self._core is not None:
+                self._core.attitude_block(self._dfac, self._omega_lin, h)
+            else:
+                w0, w1, w2 = self._omega_lin.tolist()
+                d = self._dfac
+                (d[6, 0], d[6, 1], d[6, 2], d[7, 0], d[7, 1], d[7, 2], d[8, 0], d[8, 1],
+                 d[8, 2]) = kern.dcm(*kern.rotvec_quat(w0 * h, w1 * h, w2 * h))
         if self._core is not None:  # the same three products in one call
             self._core.build_phi(self._tpl, self._u_phi, self._tpl_out, self._a_t, self._dfac,
                                  self._phi_out)
@@ -1047,10 +1138,22 @@ class Mekf:
         ``dq' = dq (x) dq_hat^-1``, whose vector part to second order gives
         ``dalpha' = (I - [dalpha_hat/2 x]) dalpha - dalpha_hat``; so
         ``P_att,* <- G P_att,*``, ``P_*,att <- P_*,att G^T`` with
-        ``G = I - [dalpha_hat/2 x]``.
+        ``G = I - [dalpha_hat/2 x]`` (``attitude_covariance_reset = "jacobian"``).
+
+        With ``"identity"`` P is left as the update made it (the first-order
+        reset the mission spec allows). Why that can be the better choice: the
+        gain was computed with H linearised at the prior (``dalpha = 0``), where
+        the direction that shifts the attitude and compensates it in ``b_q`` is
+        unobservable at rest (``H N = 0``, ``N = [I; -J^-1 A]``); G then turns
+        the attitude part of that direction by half of each correction, a random
+        small rotation at every update, and over hours the filter gains
+        information it does not have (the b_q sigma shrinks, its error does not;
+        a 6 h soak at rest, seed 2: attitude outside 3 sigma 5.7 % of the seconds
+        with G, 0.06 % without; docs/mekf.md "Rate linearisation"). The same
+        first-estimate argument as for the rate in :meth:`_update_linearisation_point`.
         """
         if self._core is not None:  # the same in one call
-            self._core.correct(self._xs, self._dx, self.q, self.P, 6)
+            self._core.correct(self._xs, self._dx, self.q, self.P, 6, self.reset_jacobian)
             if self._imu_sk:
                 self._imu_dirty = True
             return
@@ -1066,6 +1169,8 @@ class Mekf:
         q[0], q[1], q[2], q[3] = kern.quat_mul_unit(h0 * e, h1 * e, h2 * e, e, qx, qy, qz, qw)
         if self._imu_sk:
             self._imu_dirty = True  # K^-1 refreshed before the next IMU sample
+        if not self.reset_jacobian:
+            return
         # covariance reset Jacobian G = I - [da/2 x] on the attitude rows and columns
         g = self._g33
         g[0, 1], g[0, 2], g[1, 2] = h2, -h1, h0
@@ -1555,8 +1660,14 @@ class Mekf:
     # ------------------------------------------------------------------ state transfer
 
     _STATE_ARRAYS = ("r", "v", "q", "P", "b_q", "b_p", "b_v", "b_a", "s_a", "gamma_a", "b_g",
-                     "s_g", "gamma_g", "_omega_prev", "_phi_acc", "_q_acc", "_ggrad", "_u7_lin")
-    _STATE_TIMES = ("_ggrad_t", "_pd_check_t", "_inv_check_t")
+                     "s_g", "gamma_g", "_omega_prev", "_phi_acc", "_q_acc", "_ggrad", "_u7_lin",
+                     "_rate_fast", "_rate_slow")
+    _STATE_TIMES = ("_ggrad_t", "_pd_check_t", "_inv_check_t", "_rate_k", "_rate_n",
+                    "_rate_change_t", "_rate_quiet")
+    # added after checkpoints existed: absent from an old state, the rate estimator
+    # restarts at the next sample
+    _STATE_LATER = frozenset(("_u7_lin", "_rate_fast", "_rate_slow", "_rate_k", "_rate_n",
+                              "_rate_change_t", "_rate_quiet"))
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue this filter exactly: named copies (for checkpoints).
@@ -1576,9 +1687,11 @@ class Mekf:
         """Load a :meth:`state` dict; raises ValueError if it does not fit this layout."""
         if int(st["n"]) != self.n:
             raise ValueError(f"restore_state: state has {st['n']} error states, filter has {self.n}")
+        restart = False
         for k in self._STATE_ARRAYS:
-            if k == "_u7_lin" and k not in st:  # saved before the averaged rate existed:
-                continue  # the average restarts at the next sample
+            if k in self._STATE_LATER and k not in st:
+                restart = True
+                continue
             src = np.asarray(st[k], dtype=float)
             dst = getattr(self, k)
             if src.shape != dst.shape:
@@ -1594,7 +1707,12 @@ class Mekf:
         self._earth_slow = -1
         self._update_earth(self.t_s)  # slow precession-nutation part: recomputed now
         for k in self._STATE_TIMES:
+            if k in self._STATE_LATER and k not in st:
+                restart = True
+                continue
             setattr(self, k, float(st[k]))
+        if restart:
+            self._rate_k = 0.0  # the rate estimator restarts at the next sample
         self._phi_h = math.nan
         self._sane_t = math.nan
         if self._st & _NOT_INIT:

@@ -57,9 +57,28 @@ SCHEMA: dict[str, Any] = {
                 "drag and radiation pressure are far below the accelerometer's resolution)"),
         "rate_linearisation_tau_s": Field(
             float, 0.0, check=non_negative, unit="s",
-            doc="time constant of the exponential average of the corrected rate at which the "
-                "gyro scale-factor and misalignment columns of Phi are evaluated (0: the "
-                "sample itself, whose white noise then enters the Jacobian)"),
+            doc="time constant of the fast average of the corrected rate in the estimate of "
+                "the true rate at which the attitude block and the gyro scale-factor and "
+                "misalignment columns of Phi are evaluated (0: the sample itself, whose "
+                "white noise then enters the Jacobians; see rate_quiet_s, rate_memory_s, "
+                "rate_change_sigma and docs/mekf.md)"),
+        "rate_quiet_s": Field(
+            float, 10.0, check=positive, unit="s",
+            doc="with rate_linearisation_tau_s > 0: how long the fast average must stay "
+                "within rate_change_sigma of the slow mean before the slow mean is used"),
+        "rate_memory_s": Field(
+            float, 600.0, check=positive, unit="s",
+            doc="with rate_linearisation_tau_s > 0: the longest window of the slow mean of "
+                "the rate"),
+        "rate_change_sigma": Field(
+            float, 4.0, check=positive,
+            doc="with rate_linearisation_tau_s > 0: a rate change is the fast average "
+                "leaving the slow mean by this many of its own sigmas on any axis"),
+        "attitude_covariance_reset": Field(
+            str, "jacobian", check=one_of("jacobian", "identity"),
+            doc="covariance step of the attitude reset: G P G^T with G = I - [dalpha/2 x] "
+                "('jacobian'), or P unchanged ('identity', first order; keeps the "
+                "unobservable attitude / b_q direction of a body at rest, docs/mekf.md)"),
         "kernels": Field(str, "auto", check=one_of("auto", "compiled", "numpy"),
                          doc="hot-path backend: the compiled flight._mekf_core ('compiled'; "
                              "'auto' uses it when built) or the numpy reference ('numpy')"),

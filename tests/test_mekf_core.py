@@ -267,9 +267,16 @@ def _fly_both(pair, seed, steps=1500):
     return a, b
 
 
-@pytest.mark.parametrize("mode", ["per_sample", "accumulated"])
-def test_both_backends_fly_the_same_filter(mode):
-    a, b = _fly_both(_pair(covariance_mode=mode, lever_arm_body_m=[0.05, -0.02, 0.1]), seed=4)
+_IN_ORBIT = {"specific_force_linearisation": "free_fall", "rate_linearisation_tau_s": 1.0,
+             "rate_quiet_s": 2.0, "attitude_covariance_reset": "identity"}
+
+
+@pytest.mark.parametrize("mode, extra", [("per_sample", {}), ("accumulated", {}),
+                                         ("per_sample", _IN_ORBIT)],
+                         ids=["per_sample", "accumulated", "in_orbit_linearisation"])
+def test_both_backends_fly_the_same_filter(mode, extra):
+    a, b = _fly_both(_pair(covariance_mode=mode, lever_arm_body_m=[0.05, -0.02, 0.1], **extra),
+                     seed=4)
     assert a.kernels == "compiled" and b.kernels == "numpy"
     pa, pb = np.array(a.covariance), np.array(b.covariance)
     assert np.abs(pa - pb).max() <= 1e-9 * np.abs(pa).max()
@@ -345,9 +352,10 @@ def test_strapdown_gravity_is_flight_gravity(degree):
 
 def test_averaged_rate_is_the_linearisation_point_of_the_gyro_columns():
     """rate_linearisation_tau_s: the gyro scale-factor / misalignment columns of Phi are
-    -h K^-1 [diag w_bar, J(w_bar)] mapped through A(dq) with w_bar the exponential average
-    w_bar += dt/(tau+dt) (w - w_bar), restarted at the sample after a time jump; the
-    nominal attitude still integrates the sample (both backends)."""
+    -h K^-1 [diag w_bar, J(w_bar)] mapped through A(dq) with w_bar the rate estimate, here
+    its fast average w_bar += a_k (w - w_bar), a_k = max(1/k, dt/(tau+dt)) (the mean of
+    the first two samples), restarted at the sample after a time jump; the nominal
+    attitude still integrates the sample (both backends)."""
     tau, dt = 2.0, 0.01
     for kernels in ("compiled", "numpy"):
         a = Mekf({"filter": {"rate_linearisation_tau_s": tau, "kernels": kernels}})
@@ -360,7 +368,7 @@ def test_averaged_rate_is_the_linearisation_point_of_the_gyro_columns():
         assert np.allclose(a._omega_lin, w1, atol=1e-15)
         for m in (a, b):
             m.propagate(2 * dt, w2, np.zeros(3))
-        want = w1 + dt / (tau + dt) * (w2 - w1)
+        want = 0.5 * (w1 + w2)  # a_2 = max(1/2, dt/(tau+dt)) = 1/2
         assert np.allclose(a._omega_lin, want, rtol=1e-13)
         assert np.array_equal(a.q_body_eci, b.q_body_eci)  # same nominal
         # Phi's gyro sensitivity at w_bar vs at the sample: the s_g columns scale with the rate
