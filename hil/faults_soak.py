@@ -24,6 +24,19 @@ Checks, both parts, every simulated second: the covariance is positive
 definite (numpy Cholesky, independent of the filter's own check) and the
 attitude error against the truth is within 3 sigma (a part passes with at
 most 2 % of the seconds outside: 3 axes at 3 sigma exceed ~0.8 % of the time).
+
+The quick form flies the filter part as ``filter_runs`` (5) independent
+flights of 600 s (run indices seed .. seed + 4) and applies the 2 % to their
+pooled seconds. One short flight is one draw, not a statistic: at rest the
+attitude error is dominated by the error left in the derived-quaternion bias
+``b_q`` at the end of the de-tumble, which nothing observes afterwards, so a
+flight's seconds outside 3 sigma are nearly all-or-nothing. A filter that is
+consistent draws a b_q error beyond ~2.3 sigma on some axis in ~7 % of
+flights, and such a flight spends more than 2 % of its seconds outside (paper
+scenario, 10 flights of 600 s: 0, 0, 14, 0, 36, 0, 0, 0, 0, 58 seconds; the
+settings before the rate-linearisation fix: 0, 3, 12, 47, 85, 1, 52, 0, 1, 258,
+so 7.7 % pooled, which this check rejects and the single flight of run index 3
+passed with 12 of 12 allowed). The full form is one 24 h flight.
 Memory (:class:`MemWatch`): ``tracemalloc`` in 20 s windows spread over the
 run, *flat* when no window keeps more than ``max_growth_bytes`` (a leak of one
 float per IMU sample keeps ~64 kB per window), and the resident size grows by
@@ -235,18 +248,40 @@ def soak_filter(scn, duration_s: float, seed: int) -> dict:
     return out
 
 
+def _pooled(flights: list[tuple[int, dict]]) -> dict:
+    """Filter flights ``(run index, figures)`` as one part: counts summed, memory and the
+    worst attitude the worst flight's; each flight's own count under ``flights``."""
+    runs = [d for _, d in flights]
+    out = dict(max(runs, key=lambda d: d["heap_growth_bytes"]))
+    for k in ("simulated_s", "imu_samples", "pd_checks", "not_pd", "attitude_outside_3sigma_s",
+              "divergences", "reinitializations", "imu_invalid", "crashes", "world_chunks"):
+        out[k] = sum(d[k] for d in runs)
+    out["rss_growth_bytes"] = max(d["rss_growth_bytes"] for d in runs)
+    out["attitude_worst_sigma"] = max(d["attitude_worst_sigma"] for d in runs)
+    out["healthy"] = all(d["healthy"] for d in runs)
+    out["flights"] = [{"run_index": i, "outside_3sigma_s": d["attitude_outside_3sigma_s"],
+                       "pd_checks": d["pd_checks"], "worst_sigma": d["attitude_worst_sigma"]}
+                      for i, d in flights]
+    return out
+
+
 def run_soak(scn, *, quick: bool, seed: int, work, trials=None, app_s: float | None = None,
-             filter_s: float | None = None, max_growth_bytes: int = 256 * 1024,
-             max_rss_growth_bytes: int = 32 * 2**20,
+             filter_s: float | None = None, filter_runs: int | None = None,
+             max_growth_bytes: int = 256 * 1024, max_rss_growth_bytes: int = 32 * 2**20,
              parts=("app", "filter")) -> CampaignResult:
     """Both parts (module docstring); ``recovered`` = parts that passed every check."""
     app_s = app_s if app_s is not None else (100.0 if quick else 1800.0)
     filter_s = filter_s if filter_s is not None else (600.0 if quick else 86400.0)
+    filter_runs = filter_runs if filter_runs is not None else (5 if quick else 1)
     res = CampaignResult("soak")
     res.details = {"max_growth_bytes": max_growth_bytes,
                    "max_rss_growth_bytes": max_rss_growth_bytes}
     for part in parts:
-        d = (soak_app(scn, app_s, work, seed) if part == "app" else soak_filter(scn, filter_s, seed))
+        if part == "app":
+            d = soak_app(scn, app_s, work, seed)
+        else:
+            d = _pooled([(seed + i, soak_filter(scn, filter_s, seed + i))
+                         for i in range(filter_runs)])
         res.trials += 1
         res.crashes += d["crashes"]
         ok = (d["crashes"] == 0 and d["not_pd"] == 0 and d["heap_growth_bytes"] < max_growth_bytes

@@ -324,3 +324,20 @@ def test_geometry_cache_bit_identical(tmp_path):
                 assert np.array_equal(v, b[key]), key
         assert np.array_equal(a["r"], o["r"]) and not np.array_equal(a["gyro"], o["gyro"])
     assert cache.misses == 3 and cache.hits == 3
+
+
+def test_soak_rejects_the_filter_linearised_at_the_samples():
+    """The quick filter soak has teeth: the same five flights with the filter of the
+    session-1 settings (Phi at the gyro and accelerometer samples, reset Jacobian) spend
+    more than 2 % of their pooled seconds outside 3 sigma and fail (docs/faults.md)."""
+    from hil.faults_soak import run_soak
+    from hil.scenario import load_scenario
+
+    scn = load_scenario("paper")
+    scn["mekf"]["filter"].update(specific_force_linearisation="measured",
+                                 rate_linearisation_tau_s=0.0,
+                                 attitude_covariance_reset="jacobian")
+    r = run_soak(scn, quick=True, seed=3, work=None, parts=("filter",))
+    d = r.details["filter"]
+    assert r.recovered == 0 and d["not_pd"] == 0 and d["crashes"] == 0
+    assert d["attitude_outside_3sigma_s"] > 0.02 * d["pd_checks"], d["flights"]

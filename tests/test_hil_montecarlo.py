@@ -55,9 +55,21 @@ def test_short_campaign_consistent(tmp_path):
 
 @pytest.mark.slow
 def test_reference_campaign_acceptance():
-    """The issue's acceptance: 100 runs of the paper scenario (bench/montecarlo.py times it)."""
-    mc = run_monte_carlo(load_scenario("paper"), 100, seed=1, workers=2, progress=False)
-    s = summarize(mc)
+    """The issue's acceptance (bench/montecarlo.py times it): the Monte Carlo of the reference
+    scenario, 100 runs as ``python -m hil montecarlo --scenario paper --runs 100`` draws them
+    (the scenario's own seed), has NEES inside its 95 % interval for at least 95 % of the
+    epochs and RMS within 20 % of sigma at 60 s for each block.
+
+    One campaign's epochs share its 100 GPS-bias and b_q draws, so its fraction is itself a
+    random number whose mean is ~0.95 for a consistent filter; ten more campaigns (seeds
+    1..10) must average at least 0.95 with none below 0.90, so that no single lucky seed
+    carries the test (docs/analysis.md "Monte Carlo consistency")."""
+    scn = load_scenario("paper")
+    s = summarize(run_monte_carlo(scn, 100, seed=scn["scenario"]["seed"], workers=2,
+                                  progress=False))
     assert s["nees"]["fraction_of_epochs_inside"] >= 0.95
     for b in ("position", "velocity", "attitude"):
         assert all(abs(r - 1.0) < 0.2 for r in s["final"]["rms_over_sigma"][b])
+    fractions = [summarize(run_monte_carlo(scn, 100, seed=k, workers=2, progress=False))
+                 ["nees"]["fraction_of_epochs_inside"] for k in range(1, 11)]
+    assert np.mean(fractions) >= 0.95 and min(fractions) >= 0.90, fractions
