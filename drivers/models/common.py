@@ -103,12 +103,20 @@ class RegisterModel:
     def set_truth(self, gyro_rad_s=None, accel_m_s2=None, mag_nt=None, temp_c=None,
                   latch: bool = True) -> None:
         """Set the physical inputs (chip axes, SI; temperature in deg C)."""
+        # (unpacked by hand: three generator expressions per call were a tenth of the HIL
+        # world's cost; the same values, and the same ValueError unless three are given)
         if gyro_rad_s is not None:
-            self.gyro_rad_s[0], self.gyro_rad_s[1], self.gyro_rad_s[2] = (float(v) for v in gyro_rad_s)
+            x, y, z = gyro_rad_s
+            v = self.gyro_rad_s
+            v[0], v[1], v[2] = float(x), float(y), float(z)
         if accel_m_s2 is not None:
-            self.accel_m_s2[0], self.accel_m_s2[1], self.accel_m_s2[2] = (float(v) for v in accel_m_s2)
+            x, y, z = accel_m_s2
+            v = self.accel_m_s2
+            v[0], v[1], v[2] = float(x), float(y), float(z)
         if mag_nt is not None:
-            self.mag_nt[0], self.mag_nt[1], self.mag_nt[2] = (float(v) for v in mag_nt)
+            x, y, z = mag_nt
+            v = self.mag_nt
+            v[0], v[1], v[2] = float(x), float(y), float(z)
         if temp_c is not None:
             self.temp_c = float(temp_c)
         if latch:

@@ -45,8 +45,9 @@ it into the AK09916's axes.
 from __future__ import annotations
 
 import math
+import struct
 
-from drivers.models.common import Periodic, RegisterModel, put_be16, put_le16, to_counts
+from drivers.models.common import Periodic, RegisterModel, to_counts
 
 __all__ = ["Icm20948Model", "Ak09916Model", "AK09916_ADDR"]
 
@@ -60,7 +61,12 @@ _AK_WIA1, _AK_WIA2, _AK_ST1, _AK_HXL, _AK_ST2, _AK_CNTL2, _AK_CNTL3 = (
     0x00, 0x01, 0x10, 0x11, 0x18, 0x31, 0x32)
 _AK_MODE_HZ = {0x02: 10.0, 0x04: 20.0, 0x06: 50.0, 0x08: 100.0}
 _AK_UT_PER_LSB = 0.15
+_AK_COUNTS_PER_NT = 1.0 / (1000.0 * _AK_UT_PER_LSB)
 _AK_LIMIT = 32752
+# three 16-bit two's-complement words: the bytes put_le16 / put_be16 write one by one
+_LE3 = struct.Struct("<3h")
+_BE3 = struct.Struct(">3h")
+_BE1 = struct.Struct(">h")
 
 
 class Ak09916Model(RegisterModel):
@@ -91,6 +97,19 @@ class Ak09916Model(RegisterModel):
             self.regs[_AK_ST1] = 0
         return v
 
+    def i2c_read(self, reg: int, out: bytearray, n: int) -> None:
+        """As :meth:`RegisterModel.i2c_read`; a burst inside ST1..ST2 (the SLV0 read at
+        every gyro sample) is copied at once: ST1 is read before the clear a data or
+        ST2 read makes, exactly as byte by byte."""
+        end = reg + n
+        if _AK_ST1 <= reg and end <= _AK_ST2 + 1 and 0 < n <= len(out):
+            regs = self.regs
+            out[:n] = regs[reg:end]
+            if end > _AK_HXL:
+                regs[_AK_ST1] = 0
+            return
+        super().i2c_read(reg, out, n)
+
     def write_reg(self, reg: int, value: int) -> None:
         if reg == _AK_CNTL2:
             mode = value & 0x1F
@@ -110,13 +129,15 @@ class Ak09916Model(RegisterModel):
 
     def measure(self) -> None:
         b = self.mag_nt
-        k = 1.0 / (1000.0 * _AK_UT_PER_LSB)  # counts per nT
-        for i in range(3):
-            put_le16(self.regs, _AK_HXL + 2 * i, to_counts(b[i], k, -_AK_LIMIT, _AK_LIMIT))
+        k = _AK_COUNTS_PER_NT
+        regs = self.regs
+        _LE3.pack_into(regs, _AK_HXL, to_counts(b[0], k, -_AK_LIMIT, _AK_LIMIT),
+                       to_counts(b[1], k, -_AK_LIMIT, _AK_LIMIT),
+                       to_counts(b[2], k, -_AK_LIMIT, _AK_LIMIT))
         hofl = (abs(b[0]) + abs(b[1]) + abs(b[2])) / 1000.0 >= 4912.0
-        self.regs[_AK_ST2] = 0x08 if hofl else 0x00
-        dor = 0x02 if self.regs[_AK_ST1] & 0x01 else 0x00
-        self.regs[_AK_ST1] = 0x01 | dor
+        regs[_AK_ST2] = 0x08 if hofl else 0x00
+        dor = 0x02 if regs[_AK_ST1] & 0x01 else 0x00
+        regs[_AK_ST1] = 0x01 | dor
 
     def latch(self) -> None:
         if self.continuous:
@@ -179,6 +200,18 @@ class Icm20948Model(RegisterModel):
 
     def next_reg(self, reg: int) -> int:
         return (reg + 1) & 0x7F
+
+    def i2c_read(self, reg: int, out: bytearray, n: int) -> None:
+        """As :meth:`RegisterModel.i2c_read`; a burst that touches no register with a
+        read side effect (REG_BANK_SEL, and in bank 0 I2C_MST_STATUS and INT_STATUS_1,
+        cleared on read) and does not wrap is copied at once (the output registers)."""
+        r = reg & 0x7F
+        end = r + n
+        if (end <= _BANK_SEL and 0 < n <= len(out)
+                and (self.bank or r > _INT_STATUS_1 or end <= _I2C_MST_STATUS)):
+            out[:n] = self.banks[self.bank][r:end]
+            return
+        super().i2c_read(reg, out, n)
 
     def read_reg(self, reg: int) -> int:
         reg &= 0x7F
@@ -268,16 +301,16 @@ class Icm20948Model(RegisterModel):
             self.banks[0][_I2C_MST_STATUS] |= 0x01  # I2C_SLV0_NACK
             return
         dev.i2c_read(b3[_SLV0_REG], self._aux_buf, n)
-        b0 = self.banks[0]
-        for i in range(n):
-            b0[_EXT_SLV_SENS_DATA_00 + i] = self._aux_buf[i]
+        self.banks[0][_EXT_SLV_SENS_DATA_00:_EXT_SLV_SENS_DATA_00 + n] = self._aux_buf[:n]
 
     # --- physics
     def set_truth(self, gyro_rad_s=None, accel_m_s2=None, mag_nt=None, temp_c=None,
                   latch: bool = True) -> None:
         """Truth in the package (accel / gyro) axes; the field goes to the AK09916 rotated."""
-        if mag_nt is not None:
-            self.ak.set_truth(mag_nt=(mag_nt[0], -mag_nt[1], -mag_nt[2]), latch=False)
+        if mag_nt is not None:  # the AK09916's Y and Z point the other way
+            x, y, z = mag_nt
+            v = self.ak.mag_nt
+            v[0], v[1], v[2] = float(x), -float(y), -float(z)
         super().set_truth(gyro_rad_s, accel_m_s2, mag_nt, temp_c, latch=latch)
 
     def _latch_accel(self) -> None:
@@ -285,8 +318,9 @@ class Icm20948Model(RegisterModel):
             return
         k = _ACCEL_LSB_PER_G[(self.banks[2][_ACCEL_CONFIG] >> 1) & 3] / _G0
         b0 = self.banks[0]
-        for i in range(3):
-            put_be16(b0, _ACCEL_XOUT_H + 2 * i, to_counts(self.accel_m_s2[i], k))
+        a = self.accel_m_s2
+        _BE3.pack_into(b0, _ACCEL_XOUT_H, to_counts(a[0], k), to_counts(a[1], k),
+                       to_counts(a[2], k))
         b0[_INT_STATUS_1] |= 0x01
 
     def _latch_gyro(self) -> None:
@@ -294,10 +328,11 @@ class Icm20948Model(RegisterModel):
             return
         k = _GYRO_LSB_PER_DPS[(self.banks[2][_GYRO_CONFIG_1] >> 1) & 3] * _RAD_TO_DEG
         b0 = self.banks[0]
-        for i in range(3):
-            put_be16(b0, _GYRO_XOUT_H + 2 * i, to_counts(self.gyro_rad_s[i], k))
+        g = self.gyro_rad_s
+        _BE3.pack_into(b0, _GYRO_XOUT_H, to_counts(g[0], k), to_counts(g[1], k),
+                       to_counts(g[2], k))
         if not b0[_PWR_MGMT_1] & 0x08:  # TEMP_DIS
-            put_be16(b0, _TEMP_OUT_H, to_counts(self.temp_c - _TEMP_ROOM_C, _TEMP_LSB_PER_C))
+            _BE1.pack_into(b0, _TEMP_OUT_H, to_counts(self.temp_c - _TEMP_ROOM_C, _TEMP_LSB_PER_C))
         b0[_INT_STATUS_1] |= 0x01
         self._slv0_read()
 
