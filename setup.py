@@ -1,10 +1,15 @@
-"""Build hook for the one compiled module, flight._mekf_core (the MEKF hot path).
+"""Build hook for the compiled modules: flight._mekf_core (the MEKF hot path) and
+hil._orbit_core (the streaming HIL world's truth orbit integrator).
 
-Everything else is declared in setup.cfg. The extension is optional: where no
-C compiler is available the install still succeeds and flight.mekf runs on its
-numpy backend (slower, same results; see docs/mekf.md).
+Everything else is declared in setup.cfg. Both extensions are optional: where no
+C compiler is available the install still succeeds, flight.mekf runs on its
+numpy backend (slower, same results; see docs/mekf.md) and hil.emulation on its
+scalar Python RK4 (slower, bit-identical results). hil._orbit_core must not
+fuse multiply-adds (-ffp-contract=off) to stay bit-identical to the Python one.
 """
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("flight._mekf_core", ["flight/_mekf_core.c"], optional=True)])
+setup(ext_modules=[Extension("flight._mekf_core", ["flight/_mekf_core.c"], optional=True),
+                   Extension("hil._orbit_core", ["hil/_orbit_core.c"], optional=True,
+                             extra_compile_args=["-ffp-contract=off"])])

@@ -384,6 +384,29 @@ def _rk4_orbit_scalar(r0_m, v0_m_s, h_s: float, n_steps: int, pole_gcrf, degree:
     return out[:, :3].copy(), out[:, 3:].copy()
 
 
+try:  # the compiled integrator (hil/_orbit_core.c), built by setup.py where a C compiler is
+    from hil import _orbit_core
+except ImportError:  # pragma: no cover - no compiler: the Python RK4 (same results)
+    _orbit_core = None
+
+
+def _rk4_orbit_fast(r0_m, v0_m_s, h_s: float, n_steps: int, pole_gcrf, degree: int,
+                    every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_rk4_orbit_scalar` in C (:mod:`hil._orbit_core`) when built: the same
+    operations in the same order, bit-identical results (tests/test_hil_faults.py);
+    otherwise :func:`_rk4_orbit_scalar` itself. Positions m, velocities m/s, GCRF."""
+    if _orbit_core is None:
+        return _rk4_orbit_scalar(r0_m, v0_m_s, h_s, n_steps, pole_gcrf, degree, every)
+    from flight.gravity import A_EARTH_M, GM_EARTH_M3_S2, J_N
+
+    jn = np.array([J_N[k] if k >= 2 else 0.0 for k in range(degree + 1)])
+    out = np.empty((n_steps // every + 1, 6))
+    state = tuple(float(q) for q in r0_m) + tuple(float(q) for q in v0_m_s)
+    _orbit_core.rk4(state, float(h_s), int(n_steps), int(every),
+                    tuple(float(x) for x in pole_gcrf), GM_EARTH_M3_S2, A_EARTH_M, jn, out)
+    return out[:, :3].copy(), out[:, 3:].copy()
+
+
 class StreamingOrbitWorld:
     """:class:`OrbitWorld` generated in chunks: memory bounded and flat for any duration.
 
@@ -393,7 +416,8 @@ class StreamingOrbitWorld:
 
     * orbit: the same RK4 (:func:`hil.truth.rk4_orbit`, same step, same zonal
       gravity), continued from the last state of the previous chunk, so the
-      trajectory is bit-identical to :func:`hil.truth.build_truth`'s;
+      trajectory is bit-identical to :func:`hil.truth.build_truth`'s (run by
+      :func:`_rk4_orbit_fast`: compiled when :mod:`hil._orbit_core` is built);
     * attitude and body rate: the closed form of :mod:`hil.truth` evaluated at
       the chunk's sample times (identical);
     * sensor errors: the same random constants as :class:`OrbitWorld` for the
@@ -501,9 +525,12 @@ class StreamingOrbitWorld:
         zp = rg_p + err["b_p"] + rng.standard_normal((len(gk), 3)) * ms["gps_position_m"]
         zv = rg_v + err["b_v"] + rng.standard_normal((len(gk), 3)) * ms["gps_velocity_m_s"]
         self.chunks_built += 1
+        # the device-model inputs of every sample as Python floats (the same values), read
+        # at every wake-up: row views and numpy scalars would cost ~1 us per sample
+        imu = list(zip(gyro.tolist(), accel.tolist(), mag.tolist(), strict=True))
         return {"c": c, "k0": k0, "k1": k1, "r": r, "v": v, "q": q, "a": a_body, "gyro": gyro,
-                "accel": accel, "mag": mag, "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0,
-                "gps_r": zp, "gps_v": zv}
+                "accel": accel, "mag": mag, "imu": imu,
+                "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0, "gps_r": zp, "gps_v": zv}
 
     def _geometry(self, c: int, k0: int, k1: int, t: np.ndarray, r0, v0) -> dict:
         """The noise-free part of chunk ``c`` (orbit, attitude, field, GPS geometry).
@@ -523,7 +550,7 @@ class StreamingOrbitWorld:
                 return hit
         hz = self.imu_hz
         o = self.scn["orbit"]
-        r, v = _rk4_orbit_scalar(r0, v0, 1.0 / (hz * self._sub), (k1 - k0) * self._sub,
+        r, v = _rk4_orbit_fast(r0, v0, 1.0 / (hz * self._sub), (k1 - k0) * self._sub,
                                  self._pole, o["gravity_degree"], every=self._sub)
         a = self.scn["attitude"]
         w0 = np.radians(np.asarray(a["initial_rate_deg_s"], dtype=float))
@@ -531,10 +558,21 @@ class StreamingOrbitWorld:
         q = quat.multiply(quat.from_rotvec(big_g[:, None] * w0),
                           quat.normalize(np.asarray(a["initial_q_body_eci"], dtype=float)))
         # magnetometer: Earth orientation interpolated between 1 s nodes
+        # Earth orientation at each (jd_tt, jd_ut1) once: the whole-second nodes are also
+        # GPS epochs (the same floats, so the same matrices); the nutation series is the
+        # chunk's largest cost after the orbit
+        eo: dict = {}
+
+        def ecef_to_gcrf(jd_tt, jd_ut1):
+            m = eo.get((jd_tt, jd_ut1))
+            if m is None:
+                m = eo[(jd_tt, jd_ut1)] = frames.ecef_to_gcrf_matrix(jd_tt, jd_ut1)
+            return m
+
         n0, n1 = math.floor(t[0]), math.floor(t[-1]) + 1
         nodes = np.arange(n0, n1 + 1, dtype=float)
-        rn = np.array([frames.ecef_to_gcrf_matrix(self.jd_tt0 + x / 86400.0,
-                                                  self.jd_ut10 + x / 86400.0) for x in nodes])
+        rn = np.array([ecef_to_gcrf(self.jd_tt0 + x / 86400.0, self.jd_ut10 + x / 86400.0)
+                       for x in nodes])
         i = np.minimum((t // 1.0).astype(int) - n0, len(nodes) - 2)
         wgt = (t - nodes[i])[:, None, None]
         rot = rn[i] * (1.0 - wgt) + rn[i + 1] * wgt
@@ -548,7 +586,7 @@ class StreamingOrbitWorld:
         gk = np.arange((k0 // ge + 1) * ge, k1 + 1, ge)
         loc = gk - k0
         day = gk / hz / 86400.0
-        rg = np.array([frames.ecef_to_gcrf_matrix(self.jd_tt0 + d, self.jd_ut10 + d)
+        rg = np.array([ecef_to_gcrf(self.jd_tt0 + d, self.jd_ut10 + d)
                        for d in day]).reshape(len(gk), 3, 3)
         rr, vv = r[loc], v[loc]
         v_rel = vv - OMEGA_EARTH_RAD_S * np.cross(rg[:, :, 2], rr)
@@ -563,6 +601,9 @@ class StreamingOrbitWorld:
 
     def _at(self, k: int) -> tuple[dict, int]:
         """(chunk, local index) of IMU sample ``k``, generating forward as needed."""
+        cur = self._cur
+        if cur["k0"] <= k <= cur["k1"]:  # the common case, first
+            return cur, k - cur["k0"]
         while k > self._cur["k1"]:
             if self._cur["k1"] >= self.n:
                 raise ValueError(f"sample {k} is beyond the run ({self.n})")
@@ -603,7 +644,7 @@ class StreamingOrbitWorld:
         if k != self._k:
             self._k = k
             ch, i = self._at(k)
-            g, a, m = ch["gyro"][i], ch["accel"][i], ch["mag"][i]
+            g, a, m = ch["imu"][i]
             for mdl in self.models.values():
                 mdl.set_truth(g, a, m, 25.0, latch=False)
         for mdl in self.models.values():

@@ -324,3 +324,24 @@ def test_geometry_cache_bit_identical(tmp_path):
                 assert np.array_equal(v, b[key]), key
         assert np.array_equal(a["r"], o["r"]) and not np.array_equal(a["gyro"], o["gyro"])
     assert cache.misses == 3 and cache.hits == 3
+
+
+def test_compiled_orbit_integrator_bit_identical():
+    """hil._orbit_core (the streaming world's RK4 in C) gives the very floats of the
+    scalar Python RK4 it transcribes, at every degree, step count and output stride
+    (without the extension both are the Python one)."""
+    import numpy as np
+
+    from hil.emulation import _rk4_orbit_fast, _rk4_orbit_scalar
+
+    rng = np.random.default_rng(11)
+    for n, every, degree in ((0, 1, 6), (1, 1, 6), (600, 1, 6), (601, 4, 6), (300, 2, 2),
+                             (200, 1, 0), (200, 3, 1), (150, 1, 4)):
+        r0 = np.array([6778137.0, 0.0, 0.0]) + rng.normal(0.0, 1e5, 3)
+        v0 = np.array([0.0, 6762.0, 3672.0]) + rng.normal(0.0, 50.0, 3)
+        pole = np.array([0.0, 0.0, 1.0]) + rng.normal(0.0, 1e-3, 3)
+        pole /= np.linalg.norm(pole)
+        r_py, v_py = _rk4_orbit_scalar(r0, v0, 0.01, n, pole, degree, every)
+        r_c, v_c = _rk4_orbit_fast(r0, v0, 0.01, n, pole, degree, every)
+        assert r_c.shape == r_py.shape == (n // every + 1, 3)
+        assert np.array_equal(r_c, r_py) and np.array_equal(v_c, v_py), (n, every, degree)
