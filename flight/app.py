@@ -167,6 +167,16 @@ LSB per sample (paper scenario 0.175 rad/s = ~165 LSB at +-2000 deg/s; ICM-20948
 datasheet 0.015 deg/s/sqrt(Hz) = ~2.5 LSB at +-2000 deg/s, 100 Hz), so a genuine run
 of 10 equal counts has a probability below ~2e-9 per sample and axis."""
 _PARAM_CRC = int(Upset.PARAM_CRC)
+# SampleFlags / FixFlags / MekfStatus tests of the cyclic tasks as plain ints: an IntFlag
+# | or & costs ~1 us (it builds a new member), a dozen of them per frame
+_IMU_INVALID = int(SampleFlags.GYRO_INVALID | SampleFlags.ACCEL_INVALID)
+_MAG_STALE = int(SampleFlags.MAG_STALE)
+_MAG_FLAG_INVALID = int(SampleFlags.MAG_INVALID)
+_FIX_NEED = int(FixFlags.TIME | FixFlags.DATE | FixFlags.ECEF)
+_FIX_VEL_DOWN = int(FixFlags.VEL_DOWN)
+_FIX_VEL_HORIZ = int(FixFlags.VEL_HORIZ)
+_FILTER_INVALID = int(MekfStatus.NOT_INITIALIZED | MekfStatus.REINIT_PENDING
+                      | MekfStatus.DIVERGED)
 _REINIT = int(MekfStatus.REINIT_PENDING)
 _NO_INVARIANTS = int(MekfStatus.NOT_INITIALIZED | MekfStatus.REINIT_PENDING)
 _NOT_PROPAGATED = int(MekfStatus.IMU_INVALID | MekfStatus.TIME_BACKWARDS | MekfStatus.TIME_JUMP
@@ -574,17 +584,18 @@ class App:
     def task_imu_read(self) -> None:
         s = self.sample
         st = self.imu.read(s)
-        if st == Status.OK and not (s.flags & (SampleFlags.GYRO_INVALID | SampleFlags.ACCEL_INVALID)):
+        flags = int(s.flags)
+        if st == Status.OK and not flags & _IMU_INVALID:
             self.counters["imu_ok"] += 1
             self._missed = 0
             self._imu_fresh = True
             self._gyro_check(s)
             self.att_meas.push_accel(s.t_s, s.accel_m_s2)
-            if s.has_mag and not (s.flags & SampleFlags.MAG_STALE):
+            if s.has_mag and not flags & _MAG_STALE:
                 m = s.mag_nt
                 x, y, z = float(m[0]), float(m[1]), float(m[2])
                 # NaN/Inf fail apply(); a zero raw field is a dead or unpowered chip
-                if (s.flags & SampleFlags.MAG_INVALID or x * x + y * y + z * z < _MAG_ZERO_NT ** 2
+                if (flags & _MAG_FLAG_INVALID or x * x + y * y + z * z < _MAG_ZERO_NT ** 2
                         or self.mag_cal.apply(m, self._mag_body) != MagStatus.OK):
                     self._mag_invalid()
                 else:
@@ -776,8 +787,7 @@ class App:
                 break
 
     def _fix_usable(self, fix) -> bool:
-        need = FixFlags.TIME | FixFlags.DATE | FixFlags.ECEF
-        return (fix.flags & need) == need and fix.mode >= self.cfg["gps"]["min_mode"]
+        return (int(fix.flags) & _FIX_NEED) == _FIX_NEED and fix.mode >= self.cfg["gps"]["min_mode"]
 
     def _gps_staleness(self) -> None:
         """GPS_STALE on entering (no usable fix for ``gps.stale_after_s``), with an event.
@@ -825,8 +835,9 @@ class App:
         self._good_fix_rx_t = self._fix_rx_t
         self._fix_t_filter = t_fix
         self._r_fix_ecef[:] = fix.r_ecef_m
-        horizontal_only = not (fix.flags & FixFlags.VEL_DOWN)
-        have_vel = bool(fix.flags & FixFlags.VEL_HORIZ)
+        fix_flags = int(fix.flags)
+        horizontal_only = not fix_flags & _FIX_VEL_DOWN
+        have_vel = bool(fix_flags & _FIX_VEL_HORIZ)
         if have_vel:
             v = self._v_ned
             v[0], v[1] = fix.v_ned_m_s[0], fix.v_ned_m_s[1]
@@ -970,10 +981,9 @@ class App:
         s.time_valid = math.isfinite(self.offset_s) and mk is not None
         if mk is None:
             return
-        s.status_word = int(mk.status) | s.app_status
-        s.filter_valid = self.initialized and not (mk.status & (MekfStatus.NOT_INITIALIZED
-                                                                | MekfStatus.REINIT_PENDING
-                                                                | MekfStatus.DIVERGED))
+        mk_status = int(mk.status)
+        s.status_word = mk_status | s.app_status
+        s.filter_valid = self.initialized and not mk_status & _FILTER_INVALID
         if s.time_valid:
             sow = self._gps_sow0 + s.t_s + self.offset_s
             weeks = math.floor(sow / 604800.0)
@@ -1027,8 +1037,7 @@ class App:
     def filter_healthy(self) -> bool:
         mk = self.mekf
         return (self.initialized and mk is not None
-                and not (mk.status & (MekfStatus.NOT_INITIALIZED | MekfStatus.REINIT_PENDING
-                                      | MekfStatus.DIVERGED)))
+                and not int(mk.status) & _FILTER_INVALID)
 
     def _stage_checkpoint(self) -> dict[str, np.ndarray] | None:
         """Copy the filter state into the writer's staging image (no allocation), or None."""
