@@ -38,8 +38,10 @@ scratch; tested with ``tests/alloc.py``).
 
 from __future__ import annotations
 
+import struct
 import zlib
 from enum import IntFlag
+from operator import attrgetter
 
 import numpy as np
 
@@ -59,6 +61,12 @@ R_RANGE_M = (6.0e6, 1.0e8)
 V_MAX_M_S = 2.0e4
 ASYMMETRY_TOL = 1e-9
 """Relative asymmetry of P taken as an upset (rounding leaves ~1e-16)."""
+
+
+_SCALARS = struct.Struct(f"={len(PARAM_SCALARS)}d")
+"""The bytes the CRC covers for PARAM_SCALARS: native-order float64, those of a numpy
+float64 array of them (the CRC values are unchanged from when they were copied into one)."""
+_GET_SCALARS = attrgetter(*PARAM_SCALARS)
 
 
 class Upset(IntFlag):
@@ -83,7 +91,7 @@ class ParamGuard:
 
     def __init__(self, mk: Mekf) -> None:
         self.mk = mk
-        self._scal = np.zeros(len(PARAM_SCALARS))
+        self._scal = bytearray(_SCALARS.size)
         self._ref = Mekf(mk.config)  # golden parameters, from the same configuration
         self.crc = self._param_crc(mk)
         self._ref_crc = self._param_crc(self._ref)
@@ -109,12 +117,15 @@ class ParamGuard:
         self.repairs = 0
 
     def _param_crc(self, mk: Mekf) -> int:
+        # every frame: the scalars packed in one call, the arrays read where they are
+        # (no per-call list; the order of PARAM_SCALARS and _param_arrays)
         s = self._scal
-        for i, name in enumerate(PARAM_SCALARS):
-            s[i] = getattr(mk, name)
-        c = zlib.crc32(s.data)
-        for a in _param_arrays(mk):
-            c = zlib.crc32(a.data, c)
+        _SCALARS.pack_into(s, 0, *_GET_SCALARS(mk))
+        c = zlib.crc32(s)
+        c = zlib.crc32(mk.P0_diag.data, c)
+        c = zlib.crc32(mk.lever_arm_body_m.data, c)
+        for st in mk.stats:
+            c = zlib.crc32(st.threshold.data, c)
         return c
 
     def _count(self, bad: int) -> int:
