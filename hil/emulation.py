@@ -690,6 +690,7 @@ class _SunFed:
     def __init__(self, inner, currents) -> None:
         self._inner = inner
         self._currents = currents
+        self.push_accel = inner.push_accel  # every IMU sample: not through __getattr__
 
     def build(self, b_body_nt, r_ecef_m, jd_tt, jd_ut1, year, t_s, q_ned_out, q_gcrf_out,
               p_out, currents_a=None):
