@@ -18,7 +18,7 @@ def to_counts(value: float, counts_per_unit: float, lo: int = -32768, hi: int = 
         return hi
     if x <= lo:
         return lo
-    return int(math.floor(x + 0.5))
+    return math.floor(x + 0.5)  # an int already
 
 
 def put_le16(regs: bytearray, i: int, v: int) -> None:

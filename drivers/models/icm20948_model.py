@@ -293,15 +293,17 @@ class Icm20948Model(RegisterModel):
     def _slv0_read(self) -> None:
         b3 = self.banks[3]
         ctrl = b3[_SLV0_CTRL]
-        if not (ctrl & 0x80 and b3[_SLV0_ADDR] & 0x80 and self._master_on):
+        b0 = self.banks[0]  # _master_on, inlined: this runs at every gyro sample
+        if not (ctrl & 0x80 and b3[_SLV0_ADDR] & 0x80 and b0[_USER_CTRL] & 0x20
+                and not b0[_PWR_MGMT_1] & 0x40):
             return
         n = ctrl & 0x0F
         dev = self.aux.get(b3[_SLV0_ADDR] & 0x7F)
         if dev is None:
-            self.banks[0][_I2C_MST_STATUS] |= 0x01  # I2C_SLV0_NACK
+            b0[_I2C_MST_STATUS] |= 0x01  # I2C_SLV0_NACK
             return
         dev.i2c_read(b3[_SLV0_REG], self._aux_buf, n)
-        self.banks[0][_EXT_SLV_SENS_DATA_00:_EXT_SLV_SENS_DATA_00 + n] = self._aux_buf[:n]
+        b0[_EXT_SLV_SENS_DATA_00:_EXT_SLV_SENS_DATA_00 + n] = self._aux_buf[:n]
 
     # --- physics
     def set_truth(self, gyro_rad_s=None, accel_m_s2=None, mag_nt=None, temp_c=None,
@@ -314,20 +316,20 @@ class Icm20948Model(RegisterModel):
         super().set_truth(gyro_rad_s, accel_m_s2, mag_nt, temp_c, latch=latch)
 
     def _latch_accel(self) -> None:
-        if self.asleep or self.banks[0][_PWR_MGMT_2] & 0x38:
+        b0 = self.banks[0]
+        if b0[_PWR_MGMT_1] & 0x40 or b0[_PWR_MGMT_2] & 0x38:  # asleep, or accel axes off
             return
         k = _ACCEL_LSB_PER_G[(self.banks[2][_ACCEL_CONFIG] >> 1) & 3] / _G0
-        b0 = self.banks[0]
         a = self.accel_m_s2
         _BE3.pack_into(b0, _ACCEL_XOUT_H, to_counts(a[0], k), to_counts(a[1], k),
                        to_counts(a[2], k))
         b0[_INT_STATUS_1] |= 0x01
 
     def _latch_gyro(self) -> None:
-        if self.asleep or self.banks[0][_PWR_MGMT_2] & 0x07:
+        b0 = self.banks[0]
+        if b0[_PWR_MGMT_1] & 0x40 or b0[_PWR_MGMT_2] & 0x07:  # asleep, or gyro axes off
             return
         k = _GYRO_LSB_PER_DPS[(self.banks[2][_GYRO_CONFIG_1] >> 1) & 3] * _RAD_TO_DEG
-        b0 = self.banks[0]
         g = self.gyro_rad_s
         _BE3.pack_into(b0, _GYRO_XOUT_H, to_counts(g[0], k), to_counts(g[1], k),
                        to_counts(g[2], k))
