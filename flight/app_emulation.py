@@ -241,16 +241,16 @@ class WorldClock:
     starts at 0 whatever the clock reads (the monotonic clock counts from boot).
     """
 
-    __slots__ = ("clock", "world", "timer_slack_set", "origin_ns")
+    __slots__ = ("clock", "world", "timer_slack_set", "origin_ns", "now_ns")
 
     def __init__(self, clock, world) -> None:
         self.clock = clock
         self.world = world
         self.timer_slack_set = getattr(clock, "timer_slack_set", False)
         self.origin_ns = clock.now_ns()
-
-    def now_ns(self) -> int:
-        return self.clock.now_ns()
+        # ``now_ns()`` is the wrapped clock's own (bound once: the executive and the App
+        # read the time ~10 times a frame, and a forwarding method doubled each call)
+        self.now_ns = clock.now_ns
 
     def sleep_until_ns(self, t_ns: int) -> None:
         self.clock.sleep_until_ns(t_ns)
