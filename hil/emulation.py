@@ -89,6 +89,10 @@ def _lon_field(lon_deg: float) -> str:
     return f"{d:03d}{m:010.7f},{'E' if lon_deg >= 0 else 'W'}"
 
 
+_GSA = nmea_sentence("GPGSA,A,3,02,05,07,09,13,15,18,20,24,29,,,1.6,0.9,1.3")
+"""The constant GSA sentence of every burst (satellites in use, DOPs)."""
+
+
 def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) -> bytes:
     """One receiver epoch as NMEA bytes: GGA, RMC, GSA, PUBX,00, GST.
 
@@ -99,7 +103,8 @@ def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) 
     7.7 km/s orbital speed), mm/s in speed, so quantisation stays far below
     the GPS noise. The geoid separation is reported as 0 (MSL = HAE).
     """
-    lat, lon, h = frames.ecef_to_geodetic_scalar(*(float(x) for x in r_ecef_m))
+    lat, lon, h = frames.ecef_to_geodetic_scalar(float(r_ecef_m[0]), float(r_ecef_m[1]),
+                                                 float(r_ecef_m[2]))
     c = frames.ned_to_ecef_matrix(lat, lon)
     vn, ve, vd = (float(x) for x in c.T @ np.asarray(v_ecef_m_s, dtype=float))
     lat_d, lon_d = math.degrees(lat), math.degrees(lon)
@@ -116,7 +121,7 @@ def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) 
         nmea_sentence(f"GPGGA,{hms},{ll},1,{sats:02d},0.9,{h:.3f},M,0.000,M,,"),
         nmea_sentence(f"GPRMC,{hms},A,{ll},{speed / _KNOT_M_S:.4f},{track:.5f},"
                       f"{d:02d}{mo:02d}{y % 100:02d},,,A"),
-        nmea_sentence("GPGSA,A,3,02,05,07,09,13,15,18,20,24,29,,,1.6,0.9,1.3"),
+        _GSA,
         # PUBX,00 before GST: drivers.gps keys the learned burst ender by (type, rec[0]),
         # which for PUBX,00 is its time of day, so a burst ending in PUBX,00 is emitted
         # one epoch late (reported; drivers/gps.py is not ours).
