@@ -431,6 +431,9 @@ class App:
 
     def _build_telemetry(self) -> None:
         self.snapshot = NavSnapshot()
+        # (filter block, value array, sigma array) of the snapshot, looked up once
+        self._snap_errors = tuple((name, getattr(self.snapshot, dst), getattr(self.snapshot, sig))
+                                  for name, dst, sig in _SNAPSHOT_ERRORS)
         self.telemetry = None
         dl = self.cfg["downlink"]
         if not dl["enabled"]:
@@ -1011,10 +1014,10 @@ class App:
         quat.from_dcm(self._a_ned_eci, out=self._q_tmp)
         quat.conjugate(self._q_tmp, out=self._q_tmp)
         quat.multiply(mk.q_body_eci, self._q_tmp, out=s.q_body_ned)
-        for name, dst, sig in _SNAPSHOT_ERRORS:
-            getattr(s, dst)[:] = mk.sensor_error(name)
+        for name, dst, sig in self._snap_errors:
+            dst[:] = mk.sensor_error(name)
             if name in mk.index:
-                mk.sigma(name, out=getattr(s, sig))
+                mk.sigma(name, out=sig)
         s.innov_ratio_pos = mk.innovation(Meas.POSITION).test_ratio
         s.innov_ratio_vel = mk.innovation(Meas.VELOCITY).test_ratio
         s.innov_ratio_quat = mk.innovation(Meas.QUATERNION).test_ratio
