@@ -530,12 +530,9 @@ class StreamingOrbitWorld:
         zp = rg_p + err["b_p"] + rng.standard_normal((len(gk), 3)) * ms["gps_position_m"]
         zv = rg_v + err["b_v"] + rng.standard_normal((len(gk), 3)) * ms["gps_velocity_m_s"]
         self.chunks_built += 1
-        # the device-model inputs of every sample as Python floats (the same values), read
-        # at every wake-up: row views and numpy scalars would cost ~1 us per sample
-        imu = list(zip(gyro.tolist(), accel.tolist(), mag.tolist(), strict=True))
         return {"c": c, "k0": k0, "k1": k1, "r": r, "v": v, "q": q, "a": a_body, "gyro": gyro,
-                "accel": accel, "mag": mag, "imu": imu,
-                "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0, "gps_r": zp, "gps_v": zv}
+                "accel": accel, "mag": mag, "gps_j0": int(gk[0] // ge - 1) if len(gk) else 0,
+                "gps_r": zp, "gps_v": zv}
 
     def _geometry(self, c: int, k0: int, k1: int, t: np.ndarray, r0, v0) -> dict:
         """The noise-free part of chunk ``c`` (orbit, attitude, field, GPS geometry).
@@ -649,7 +646,9 @@ class StreamingOrbitWorld:
         if k != self._k:
             self._k = k
             ch, i = self._at(k)
-            g, a, m = ch["imu"][i]
+            # as Python floats (the same values): the models unpack them ~3x faster than
+            # rows of numpy scalars
+            g, a, m = ch["gyro"][i].tolist(), ch["accel"][i].tolist(), ch["mag"][i].tolist()
             for mdl in self.models.values():
                 mdl.set_truth(g, a, m, 25.0, latch=False)
         for mdl in self.models.values():
