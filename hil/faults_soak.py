@@ -1,7 +1,9 @@
 """Soak: long simulated flights on a streaming world, watched for slow failures.
 
-Two parts, because the whole App in the loop runs ~26x real time here (24 h
-would take ~55 min of one core) while the filter alone runs ~200x:
+Two parts, because the whole App in the loop is several times slower than the
+filter alone: ~80x real time here (bench/app_loop.py, tracemalloc windows
+aside; 63-65x with the shared machine loaded, so 24 h of it is ~18-23 min of one
+core) against ~400x for the filter alone:
 
 ``app``
     The HIL App (every task: drivers, filter, TRIAD with the sun, telemetry to
