@@ -11,9 +11,10 @@ What is timed (``app_speed_x``, simulated seconds per wall second, median of
 (covariance Cholesky, attitude against the truth within 3 sigma). World chunk
 generation is inside the timed loop, as in the soak. Not timed: the App's
 construction (``build_s`` reports it) and the soak's ``tracemalloc`` windows
-(:class:`hil.faults_soak.MemWatch`: an instrument that slows the loop ~20x
-while it traces, 20 s of every ``duration/12``; ``tracemalloc_window_x``
-reports the loop speed inside one such window for reference).
+(:class:`hil.faults_soak.MemWatch`: an instrument that slows the loop to
+~20x real time while it traces, 20 s of every ``duration/12`` (at least 60 s);
+``tracemalloc_window_x`` reports the loop speed inside one such window, placed
+as MemWatch places them, for reference).
 ``app_speed_x_cpu`` is the same against the process CPU time (all threads:
 the checkpoint writer included), which the shared machine disturbs less.
 
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -59,14 +61,16 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
     """One soak-like App run of ``sim_s``; wall / CPU seconds of the loop (and the split).
 
     ``trace_s`` > 0: after the timed loop, that many more simulated seconds under
-    ``tracemalloc`` (their speed is ``trace_window_x``; not in ``wall_s``)."""
+    ``tracemalloc``, starting 10 s after a world chunk boundary as MemWatch places its
+    windows (their speed is ``trace_window_x``; not in ``wall_s``)."""
     from hil.emulation import StreamingOrbitWorld
     from hil.faults import within_3sigma
     from hil.faults_common import TaskErrors, build_app
     from hil.faults_soak import _pd
 
     t0 = time.perf_counter()
-    app, world, link, _key = build_app(scn, sim_s + trace_s, work, run_index=3,
+    lead_s = (math.ceil(sim_s / 60.0) * 60.0 + 10.0 - sim_s) if trace_s > 0 else 0.0
+    app, world, link, _key = build_app(scn, sim_s + lead_s + trace_s, work, run_index=3,
                                        world_cls=StreamingOrbitWorld)
     link.keep = False
     exe = app.exe
@@ -109,6 +113,8 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
     if trace_s > 0:
         import tracemalloc
 
+        for _ in range(int(round(lead_s * hz))):
+            exe.step()
         tracemalloc.start()
         w1 = time.perf_counter()
         for _ in range(int(round(trace_s * hz))):
