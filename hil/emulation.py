@@ -89,6 +89,10 @@ def _lon_field(lon_deg: float) -> str:
     return f"{d:03d}{m:010.7f},{'E' if lon_deg >= 0 else 'W'}"
 
 
+_GSA = nmea_sentence("GPGSA,A,3,02,05,07,09,13,15,18,20,24,29,,,1.6,0.9,1.3")
+"""The constant GSA sentence of every burst (satellites in use, DOPs)."""
+
+
 def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) -> bytes:
     """One receiver epoch as NMEA bytes: GGA, RMC, GSA, PUBX,00, GST.
 
@@ -99,7 +103,8 @@ def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) 
     7.7 km/s orbital speed), mm/s in speed, so quantisation stays far below
     the GPS noise. The geoid separation is reported as 0 (MSL = HAE).
     """
-    lat, lon, h = frames.ecef_to_geodetic_scalar(*(float(x) for x in r_ecef_m))
+    lat, lon, h = frames.ecef_to_geodetic_scalar(float(r_ecef_m[0]), float(r_ecef_m[1]),
+                                                 float(r_ecef_m[2]))
     c = frames.ned_to_ecef_matrix(lat, lon)
     vn, ve, vd = (float(x) for x in c.T @ np.asarray(v_ecef_m_s, dtype=float))
     lat_d, lon_d = math.degrees(lat), math.degrees(lon)
@@ -116,7 +121,7 @@ def gps_burst(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sats: int = 10) 
         nmea_sentence(f"GPGGA,{hms},{ll},1,{sats:02d},0.9,{h:.3f},M,0.000,M,,"),
         nmea_sentence(f"GPRMC,{hms},A,{ll},{speed / _KNOT_M_S:.4f},{track:.5f},"
                       f"{d:02d}{mo:02d}{y % 100:02d},,,A"),
-        nmea_sentence("GPGSA,A,3,02,05,07,09,13,15,18,20,24,29,,,1.6,0.9,1.3"),
+        _GSA,
         # PUBX,00 before GST: drivers.gps keys the learned burst ender by (type, rec[0]),
         # which for PUBX,00 is its time of day, so a burst ending in PUBX,00 is emitted
         # one epoch late (reported; drivers/gps.py is not ours).
@@ -384,6 +389,29 @@ def _rk4_orbit_scalar(r0_m, v0_m_s, h_s: float, n_steps: int, pole_gcrf, degree:
     return out[:, :3].copy(), out[:, 3:].copy()
 
 
+try:  # the compiled integrator (hil/_orbit_core.c), built by setup.py where a C compiler is
+    from hil import _orbit_core
+except ImportError:  # pragma: no cover - no compiler: the Python RK4 (same results)
+    _orbit_core = None
+
+
+def _rk4_orbit_fast(r0_m, v0_m_s, h_s: float, n_steps: int, pole_gcrf, degree: int,
+                    every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_rk4_orbit_scalar` in C (:mod:`hil._orbit_core`) when built: the same
+    operations in the same order, bit-identical results (tests/test_hil_faults.py);
+    otherwise :func:`_rk4_orbit_scalar` itself. Positions m, velocities m/s, GCRF."""
+    if _orbit_core is None:
+        return _rk4_orbit_scalar(r0_m, v0_m_s, h_s, n_steps, pole_gcrf, degree, every)
+    from flight.gravity import A_EARTH_M, GM_EARTH_M3_S2, J_N
+
+    jn = np.array([J_N[k] if k >= 2 else 0.0 for k in range(degree + 1)])
+    out = np.empty((n_steps // every + 1, 6))
+    state = tuple(float(q) for q in r0_m) + tuple(float(q) for q in v0_m_s)
+    _orbit_core.rk4(state, float(h_s), int(n_steps), int(every),
+                    tuple(float(x) for x in pole_gcrf), GM_EARTH_M3_S2, A_EARTH_M, jn, out)
+    return out[:, :3].copy(), out[:, 3:].copy()
+
+
 class StreamingOrbitWorld:
     """:class:`OrbitWorld` generated in chunks: memory bounded and flat for any duration.
 
@@ -393,7 +421,8 @@ class StreamingOrbitWorld:
 
     * orbit: the same RK4 (:func:`hil.truth.rk4_orbit`, same step, same zonal
       gravity), continued from the last state of the previous chunk, so the
-      trajectory is bit-identical to :func:`hil.truth.build_truth`'s;
+      trajectory is bit-identical to :func:`hil.truth.build_truth`'s (run by
+      :func:`_rk4_orbit_fast`: compiled when :mod:`hil._orbit_core` is built);
     * attitude and body rate: the closed form of :mod:`hil.truth` evaluated at
       the chunk's sample times (identical);
     * sensor errors: the same random constants as :class:`OrbitWorld` for the
@@ -523,7 +552,7 @@ class StreamingOrbitWorld:
                 return hit
         hz = self.imu_hz
         o = self.scn["orbit"]
-        r, v = _rk4_orbit_scalar(r0, v0, 1.0 / (hz * self._sub), (k1 - k0) * self._sub,
+        r, v = _rk4_orbit_fast(r0, v0, 1.0 / (hz * self._sub), (k1 - k0) * self._sub,
                                  self._pole, o["gravity_degree"], every=self._sub)
         a = self.scn["attitude"]
         w0 = np.radians(np.asarray(a["initial_rate_deg_s"], dtype=float))
@@ -531,10 +560,21 @@ class StreamingOrbitWorld:
         q = quat.multiply(quat.from_rotvec(big_g[:, None] * w0),
                           quat.normalize(np.asarray(a["initial_q_body_eci"], dtype=float)))
         # magnetometer: Earth orientation interpolated between 1 s nodes
+        # Earth orientation at each (jd_tt, jd_ut1) once: the whole-second nodes are also
+        # GPS epochs (the same floats, so the same matrices); the nutation series is the
+        # chunk's largest cost after the orbit
+        eo: dict = {}
+
+        def ecef_to_gcrf(jd_tt, jd_ut1):
+            m = eo.get((jd_tt, jd_ut1))
+            if m is None:
+                m = eo[(jd_tt, jd_ut1)] = frames.ecef_to_gcrf_matrix(jd_tt, jd_ut1)
+            return m
+
         n0, n1 = math.floor(t[0]), math.floor(t[-1]) + 1
         nodes = np.arange(n0, n1 + 1, dtype=float)
-        rn = np.array([frames.ecef_to_gcrf_matrix(self.jd_tt0 + x / 86400.0,
-                                                  self.jd_ut10 + x / 86400.0) for x in nodes])
+        rn = np.array([ecef_to_gcrf(self.jd_tt0 + x / 86400.0, self.jd_ut10 + x / 86400.0)
+                       for x in nodes])
         i = np.minimum((t // 1.0).astype(int) - n0, len(nodes) - 2)
         wgt = (t - nodes[i])[:, None, None]
         rot = rn[i] * (1.0 - wgt) + rn[i + 1] * wgt
@@ -548,7 +588,7 @@ class StreamingOrbitWorld:
         gk = np.arange((k0 // ge + 1) * ge, k1 + 1, ge)
         loc = gk - k0
         day = gk / hz / 86400.0
-        rg = np.array([frames.ecef_to_gcrf_matrix(self.jd_tt0 + d, self.jd_ut10 + d)
+        rg = np.array([ecef_to_gcrf(self.jd_tt0 + d, self.jd_ut10 + d)
                        for d in day]).reshape(len(gk), 3, 3)
         rr, vv = r[loc], v[loc]
         v_rel = vv - OMEGA_EARTH_RAD_S * np.cross(rg[:, :, 2], rr)
@@ -563,6 +603,9 @@ class StreamingOrbitWorld:
 
     def _at(self, k: int) -> tuple[dict, int]:
         """(chunk, local index) of IMU sample ``k``, generating forward as needed."""
+        cur = self._cur
+        if cur["k0"] <= k <= cur["k1"]:  # the common case, first
+            return cur, k - cur["k0"]
         while k > self._cur["k1"]:
             if self._cur["k1"] >= self.n:
                 raise ValueError(f"sample {k} is beyond the run ({self.n})")
@@ -603,7 +646,9 @@ class StreamingOrbitWorld:
         if k != self._k:
             self._k = k
             ch, i = self._at(k)
-            g, a, m = ch["gyro"][i], ch["accel"][i], ch["mag"][i]
+            # as Python floats (the same values): the models unpack them ~3x faster than
+            # rows of numpy scalars
+            g, a, m = ch["gyro"][i].tolist(), ch["accel"][i].tolist(), ch["mag"][i].tolist()
             for mdl in self.models.values():
                 mdl.set_truth(g, a, m, 25.0, latch=False)
         for mdl in self.models.values():
@@ -649,6 +694,7 @@ class _SunFed:
     def __init__(self, inner, currents) -> None:
         self._inner = inner
         self._currents = currents
+        self.push_accel = inner.push_accel  # every IMU sample: not through __getattr__
 
     def build(self, b_body_nt, r_ecef_m, jd_tt, jd_ut1, year, t_s, q_ned_out, q_gcrf_out,
               p_out, currents_a=None):
