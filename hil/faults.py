@@ -149,7 +149,7 @@ def _run_job(name: str, scn: dict, quick: bool, seed: int, work: str, trials, kw
     return asdict(r)
 
 
-_ORDER = ("soak_filter", "link", "soak_app", "seu", "power", "stream", "hostile", "soak", "sensor")
+_ORDER = ("soak_app", "soak_filter", "link", "seu", "power", "stream", "hostile", "soak", "sensor")
 """Order in which the parallel runner submits the pieces (longest first)."""
 
 def _rank(job) -> int:
@@ -237,7 +237,7 @@ def run_campaigns(names, *, quick: bool, out: str | Path, seed: int = 1, scn: di
             if len(done[name]) == n_jobs[name]:
                 finish(name)
     else:
-        # longest first (the 24 h filter soak, the link outages, ...), the many short sensor
+        # longest first (the 24 h App and filter soaks, the link outages, ...), the many short sensor
         # batches last, so they fill the other worker while the long pieces run
         jobs.sort(key=_rank)
         with ProcessPoolExecutor(max_workers=workers) as ex:

@@ -8,7 +8,7 @@ core) against ~400x for the filter alone:
 ``app``
     The HIL App (every task: drivers, filter, TRIAD with the sun, telemetry to
     a null link, health, checkpoints, upset guard) on the simulated clock for
-    ``app_s`` (quick 100 s, full 1800 s) on a
+    ``app_s`` (quick 100 s, full 86400 s = 24 h) on a
     :class:`hil.emulation.StreamingOrbitWorld` (truth generated 60 s at a time,
     memory bounded). Covers the executive, drivers, telemetry store and
     checkpoints over tens of thousands of frames.
@@ -272,7 +272,7 @@ def run_soak(scn, *, quick: bool, seed: int, work, trials=None, app_s: float | N
              max_growth_bytes: int = 256 * 1024, max_rss_growth_bytes: int = 32 * 2**20,
              parts=("app", "filter")) -> CampaignResult:
     """Both parts (module docstring); ``recovered`` = parts that passed every check."""
-    app_s = app_s if app_s is not None else (100.0 if quick else 1800.0)
+    app_s = app_s if app_s is not None else (100.0 if quick else 86400.0)
     filter_s = filter_s if filter_s is not None else (600.0 if quick else 86400.0)
     filter_runs = filter_runs if filter_runs is not None else (5 if quick else 1)
     res = CampaignResult("soak")
