@@ -322,6 +322,7 @@ class Mekf:
         self._rate_n = 0.0
         self._rate_change_t = -math.inf
         self._rate_quiet = 0.0
+        self._att_corr = np.zeros(3)  # attitude corrections since the last sample (rad)
         self._u_phi = self._u7_lin if (self.free_fall or self.rate_tau_s > 0.0) else self._u7
         self._omega_prev = np.zeros(3)
         self._have_prev = False
@@ -413,6 +414,7 @@ class Mekf:
         self._s_inv = [np.zeros((m, m)) for m in (1, 2, 3)]
         self._y = [np.zeros(m) for m in (1, 2, 3)]
         self._dx = np.zeros(n)
+        self._dx_att = self._dx[6:9]
         self._last_m = 3
         self._nn = np.zeros((n, n))
         self._nn2 = np.zeros((n, n))
@@ -681,7 +683,17 @@ class Mekf:
           the running mean until it reaches an exponential average of time constant
           tau (lag about tau; ``n_f = min(k, (2 - a) / a)`` samples' worth, noise
           ``sigma / sqrt(n_f)``);
-        * a slow running mean ``w_s`` of the samples, over at most ``rate_memory_s``;
+        * a slow running mean ``w_s`` of the rate of the *estimated attitude*, over at
+          most ``rate_memory_s``: each sample's corrected rate plus the attitude
+          corrections the updates applied since the previous sample, over dt
+          (accumulated by :meth:`_apply_correction`). At rest the strapdown turns
+          the attitude at the bias estimate's error and the quaternion updates turn
+          it back; a mean of the gyro alone would be that error (~1e-3 rad/s, which
+          over hours turns the attitude error against ``b_q`` by radians), the mean
+          of the estimated attitude's rate is the true zero. Only the slow mean takes
+          the corrections: while the filter converges they are error removal, not
+          motion (in the fast average they cost the 60 s Monte Carlo its
+          consistency);
         * a change: any axis of ``w_f - w_s`` beyond ``rate_change_sigma`` times
           ``sigma / sqrt(n_f)``; the slow mean restarts at ``w_f``, weighted as
           ``n_f`` samples;
@@ -723,7 +735,11 @@ class Mekf:
                 else:
                     n = self._rate_n = min(self._rate_n + 1.0, self.rate_memory_s / dt)
                     b = 1.0 / n
-                    s0, s1, s2 = s0 + b * (w0 - s0), s1 + b * (w1 - s1), s2 + b * (w2 - s2)
+                    c0, c1, c2 = self._att_corr.tolist()
+                    e = 1.0 / dt
+                    s0 += b * (w0 + c0 * e - s0)
+                    s1 += b * (w1 + c1 * e - s1)
+                    s2 += b * (w2 + c2 * e - s2)
             else:
                 f0, f1, f2 = s0, s1, s2 = w0, w1, w2
                 self._rate_k = self._rate_n = 1.0
@@ -731,6 +747,7 @@ class Mekf:
                 self._rate_quiet = 0.0
             f[0], f[1], f[2] = f0, f1, f2
             sl[0], sl[1], sl[2] = s0, s1, s2
+            self._att_corr.fill(0.0)
             if self._rate_quiet:
                 ul[3], ul[4], ul[5] = s0, s1, s2
             else:
@@ -1152,6 +1169,8 @@ class Mekf:
         with G, 0.06 % without; docs/mekf.md "Rate linearisation"). The same
         first-estimate argument as for the rate in :meth:`_update_linearisation_point`.
         """
+        if self.rate_tau_s > 0.0:  # the estimated attitude turned: part of its rate
+            np.add(self._att_corr, self._dx_att, out=self._att_corr)
         if self._core is not None:  # the same in one call
             self._core.correct(self._xs, self._dx, self.q, self.P, 6, self.reset_jacobian)
             if self._imu_sk:

@@ -132,6 +132,32 @@ def test_a_manoeuvre_is_followed_within_a_few_tau(kernels):
     assert np.allclose(m._omega_lin, w, rtol=1e-3)
 
 
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_slow_mean_is_the_rate_of_the_estimated_attitude(kernels):
+    """Once quiet, the slow mean averages the rate of the estimated attitude: the corrected
+    sample plus the attitude correction of the updates since the previous sample, over dt.
+    (At rest the gyro's bias estimate error turns the strapdown attitude steadily and the
+    quaternion updates turn it back; the gyro alone would give that error as a rate.)"""
+    h = 0.01
+    m = _filter(kernels, rate_linearisation_tau_s=1.0, rate_quiet_s=1.0)
+    k = 0
+    for k in range(1, 301):  # 3 s at rest: quiet, slow mean 0
+        m.propagate(k * h, np.zeros(3), np.zeros(3))
+    assert m._rate_quiet and np.array_equal(m._omega_lin, np.zeros(3))
+    n_before = m._rate_n
+    q_meas = quat.multiply(quat.from_rotvec([2e-3, -1e-3, 5e-4]), np.array(m.q_body_eci))
+    m.update_quaternion(k * h, q_meas, "inertial")
+    c = np.array(m._dx[m.index["att"]])  # the correction just applied
+    assert np.linalg.norm(c) > 1e-4
+    m.propagate((k + 1) * h, np.zeros(3), np.zeros(3))
+    w1 = np.array(m._omega_hat)  # the corrected sample (the update also moved b_g)
+    want = (w1 + c / h) / (n_before + 1.0)
+    assert np.allclose(m._omega_lin, want, rtol=1e-12, atol=0)
+    m.propagate((k + 2) * h, np.zeros(3), np.zeros(3))  # the correction counted once
+    want += (np.array(m._omega_hat) - want) / (n_before + 2.0)
+    assert np.allclose(m._omega_lin, want, rtol=1e-12, atol=0)
+
+
 def test_slow_mean_memory_is_bounded():
     """After a long steady rate one sample moves the slow mean by 1/N, N = rate_memory_s / h."""
     h, memory = 0.01, 20.0
