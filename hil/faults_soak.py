@@ -35,10 +35,10 @@ attitude error is dominated by the error left in the derived-quaternion bias
 flight's seconds outside 3 sigma are nearly all-or-nothing. A filter that is
 consistent draws a b_q error beyond ~2.3 sigma on some axis in ~7 % of
 flights, and such a flight spends more than 2 % of its seconds outside (paper
-scenario, 10 flights of 600 s: 0, 0, 14, 0, 36, 0, 0, 0, 0, 58 seconds; the
-settings before the rate-linearisation fix: 0, 3, 12, 47, 85, 1, 52, 0, 1, 258,
-so 7.7 % pooled, which this check rejects and the single flight of run index 3
-passed with 12 of 12 allowed). The full form is one 24 h flight.
+scenario, run indices 3..7: 14, 0, 22, 0, 0 seconds of 600, 1.2 % pooled; the
+session-1 filter, samples in Phi and the reset Jacobian: 12, 47, 85, 1, 52, 6.6 %
+pooled, which this check rejects while the single flight of run index 3 passed it
+with 12 of 12 allowed). The full form is one 24 h flight.
 Memory (:class:`MemWatch`): ``tracemalloc`` in 20 s windows spread over the
 run, *flat* when no window keeps more than ``max_growth_bytes`` (a leak of one
 float per IMU sample keeps ~64 kB per window), and the resident size grows by

@@ -237,6 +237,6 @@ def test_at_rest_no_spurious_information_on_the_attitude_bias_split():
     sample_identity = _information_growth(Mekf, attitude_covariance_reset="identity")
     estimate_jacobian = _information_growth(Mekf, rate_linearisation_tau_s=1.0)
     assert oracle == pytest.approx(1.0, abs=2e-3)
-    assert estimate < 1.01, estimate
+    assert estimate < 1.003, estimate
     assert sample_identity > 1.05, sample_identity
     assert estimate_jacobian > 1.03, estimate_jacobian
