@@ -708,7 +708,8 @@ class Mekf:
         steadily is linearised at a mean over up to ``rate_memory_s``
         (0.175 rad/s / sqrt(60000) = 7e-4 rad/s at the defaults). Everything
         restarts at the sample after an initialisation, a time jump or a coasted
-        gap. Scalar float code: ~1 us per sample.
+        gap. Cost, with the attitude-block kernel: ~2 us per sample (propagate 15 -> 17 us
+        on the shared development machine).
         """
         u, ul = self._u7, self._u7_lin
         w0, w1, w2 = self._omega_hat.tolist()
