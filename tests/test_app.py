@@ -344,7 +344,8 @@ def test_app_checkpoint_write_failure_is_an_event_not_a_task_failure(tmp_path):
     for _ in range(300):  # 3 s of frames: initialised, checkpoints written
         exe.step()
     assert app.ckpt_writer.flush(5.0)
-    exe.step()
+    for _ in range(100):  # the 1 Hz checkpoint task reports the writer's completions
+        exe.step()
     assert app.counters["checkpoints"] >= 1 and app.counters["checkpoint_failures"] == 0
     # the checkpoint directory is replaced by a file: every later write is an OS error
     d = tmp_path / "gone"
