@@ -419,7 +419,7 @@ PyDoc_STRVAR(attitude_block_doc,
 "\n"
 "dfac[6:9, 0:3] = A(q(theta)) = exp(-[theta x]) with theta = w h: the attitude\n"
 "rows of the transition factor at the rate w (3, rad/s) instead of the\n"
-"strapdown's sample (Mekf._build_phi, filter.attitude_linearisation_tau_s).");
+"strapdown's sample (Mekf._build_phi, filter.rate_linearisation_tau_s).");
 
 static PyObject *py_attitude_block(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
