@@ -1166,9 +1166,9 @@ class Mekf:
         the attitude part of that direction by half of each correction, a random
         small rotation at every update, and over hours the filter gains
         information it does not have (the b_q sigma shrinks, its error does not;
-        a 6 h soak at rest, seed 2: attitude outside 3 sigma 5.7 % of the seconds
-        with G, 0.06 % without; docs/mekf.md "Rate linearisation"). The same
-        first-estimate argument as for the rate in :meth:`_update_linearisation_point`.
+        tests/test_mekf_rate_linearisation.py: at rest the information along N grows
+        4.8 % in 130 s with G, 0.03 % without; docs/mekf.md "Rate linearisation"). The
+        same first-estimate argument as for the rate in :meth:`_update_linearisation_point`.
         """
         if self.rate_tau_s > 0.0:  # the estimated attitude turned: part of its rate
             np.add(self._att_corr, self._dx_att, out=self._att_corr)
@@ -1681,13 +1681,13 @@ class Mekf:
 
     _STATE_ARRAYS = ("r", "v", "q", "P", "b_q", "b_p", "b_v", "b_a", "s_a", "gamma_a", "b_g",
                      "s_g", "gamma_g", "_omega_prev", "_phi_acc", "_q_acc", "_ggrad", "_u7_lin",
-                     "_rate_fast", "_rate_slow")
-    _STATE_TIMES = ("_ggrad_t", "_pd_check_t", "_inv_check_t", "_rate_k", "_rate_n",
+                     "_rate_fast", "_rate_slow", "_att_corr")
+    _STATE_SCALARS = ("_ggrad_t", "_pd_check_t", "_inv_check_t", "_rate_k", "_rate_n",
                     "_rate_change_t", "_rate_quiet")
     # added after checkpoints existed: absent from an old state, the rate estimator
     # restarts at the next sample
-    _STATE_LATER = frozenset(("_u7_lin", "_rate_fast", "_rate_slow", "_rate_k", "_rate_n",
-                              "_rate_change_t", "_rate_quiet"))
+    _STATE_LATER = frozenset(("_u7_lin", "_rate_fast", "_rate_slow", "_att_corr", "_rate_k",
+                              "_rate_n", "_rate_change_t", "_rate_quiet"))
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue this filter exactly: named copies (for checkpoints).
@@ -1697,7 +1697,7 @@ class Mekf:
         """
         self._flush()
         out: dict[str, Any] = {k: np.array(getattr(self, k)) for k in self._STATE_ARRAYS}
-        out.update({k: float(getattr(self, k)) for k in self._STATE_TIMES})
+        out.update({k: float(getattr(self, k)) for k in self._STATE_SCALARS})
         out.update(t_s=float(self.t_s), status=int(self.status),
                    have_prev=bool(self._have_prev), n=int(self.n),
                    reinit_have=list(self._reinit_have))
@@ -1726,7 +1726,7 @@ class Mekf:
         self._earth_t = math.nan
         self._earth_slow = -1
         self._update_earth(self.t_s)  # slow precession-nutation part: recomputed now
-        for k in self._STATE_TIMES:
+        for k in self._STATE_SCALARS:
             if k in self._STATE_LATER and k not in st:
                 restart = True
                 continue

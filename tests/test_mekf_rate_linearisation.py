@@ -240,3 +240,30 @@ def test_at_rest_no_spurious_information_on_the_attitude_bias_split():
     assert estimate < 1.003, estimate
     assert sample_identity > 1.05, sample_identity
     assert estimate_jacobian > 1.03, estimate_jacobian
+
+
+def test_rate_estimate_survives_a_state_round_trip():
+    """state()/restore_state() carry the estimator (fast and slow means, counts, last change,
+    quiet flag, the corrections not yet counted), so a restored filter linearises at the same
+    rate; an old state without them restarts the estimate at the next sample."""
+    h = 0.01
+    cfg = {"filter": {"rate_linearisation_tau_s": 1.0, "rate_quiet_s": 1.0}}
+    m = Mekf(cfg)
+    m.initialize(0.0, _R0, _V0, _Q0)
+    rng = np.random.default_rng(5)
+    k = 0
+    for k in range(1, 301):
+        m.propagate(k * h, rng.normal(0.0, 0.1, 3), np.zeros(3))
+    q_meas = quat.multiply(quat.from_rotvec([2e-3, -1e-3, 5e-4]), np.array(m.q_body_eci))
+    m.update_quaternion(k * h, q_meas, "inertial")  # a correction pending for the slow mean
+    assert np.linalg.norm(m._att_corr) > 0
+    st = m.state()
+    restored = Mekf(cfg)
+    restored.restore_state(st)
+    old = Mekf(cfg)
+    old.restore_state({key: v for key, v in st.items() if key not in Mekf._STATE_LATER})
+    w = rng.normal(0.0, 0.1, 3)
+    for filt in (m, restored, old):
+        filt.propagate((k + 1) * h, w, np.zeros(3))
+    assert m._rate_quiet and np.array_equal(restored._omega_lin, m._omega_lin)
+    assert np.array_equal(old._omega_lin, old._omega_hat)  # restarted at the sample
