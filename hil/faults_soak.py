@@ -251,8 +251,9 @@ def soak_filter(scn, duration_s: float, seed: int) -> dict:
 
 
 def _pooled(flights: list[tuple[int, dict]]) -> dict:
-    """Filter flights ``(run index, figures)`` as one part: counts summed, memory and the
-    worst attitude the worst flight's; each flight's own count under ``flights``."""
+    """Filter flights ``(run index, figures)`` as one part: counts and updates summed,
+    memory and the worst attitude the worst flight's, statuses listed; each flight's own
+    count under ``flights``."""
     runs = [d for _, d in flights]
     out = dict(max(runs, key=lambda d: d["heap_growth_bytes"]))
     for k in ("simulated_s", "imu_samples", "pd_checks", "not_pd", "attitude_outside_3sigma_s",
@@ -261,6 +262,9 @@ def _pooled(flights: list[tuple[int, dict]]) -> dict:
     out["rss_growth_bytes"] = max(d["rss_growth_bytes"] for d in runs)
     out["attitude_worst_sigma"] = max(d["attitude_worst_sigma"] for d in runs)
     out["healthy"] = all(d["healthy"] for d in runs)
+    out["status"] = [d["status"] for d in runs]
+    out["updates"] = {kind: {key: sum(d["updates"][kind][key] for d in runs)
+                             for key in ("accepted", "rejected")} for kind in runs[0]["updates"]}
     out["flights"] = [{"run_index": i, "outside_3sigma_s": d["attitude_outside_3sigma_s"],
                        "pd_checks": d["pd_checks"], "worst_sigma": d["attitude_worst_sigma"]}
                       for i, d in flights]
