@@ -146,4 +146,17 @@ function wire() {
 initPlots();
 wire();
 const es = new EventSource("/events");
-es.onmessage = (ev) => { try { render(JSON.parse(ev.data)); } catch (e) { console.error(e); } };
+// Render only the newest state: when the page falls behind the 5 Hz stream (a slow machine,
+// software WebGL), queued events are dropped rather than drawn late one after another.
+let latest = null;
+let drawing = false;
+function drawLatest() {
+  const d = latest;
+  latest = null;
+  try { if (d !== null) render(JSON.parse(d)); } catch (e) { console.error(e); }
+  if (latest !== null) setTimeout(drawLatest, 0); else drawing = false;
+}
+es.onmessage = (ev) => {
+  latest = ev.data;
+  if (!drawing) { drawing = true; setTimeout(drawLatest, 0); }
+};
