@@ -31,7 +31,15 @@ yet; the fault campaign ``python -m hil faults --campaign seu`` drives it)::
     ... filter work of the frame ...
     guard.seal()
 
-CRC-32 is zlib's (ISO-HDLC polynomial, check value 0xCBF43926 for "123456789").
+The parameter CRC is zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926
+for "123456789"). The state seal, ~14 kB twice per 100 Hz frame, is CRC-32C
+(Castagnoli, RFC 3720) on the CPU's CRC instruction
+(:func:`flight._guard_core.crc32c`, ~1.9 us instead of zlib's ~6.8 us on this
+machine) where the extension is built and the CPU has it, else zlib's CRC-32:
+both detect every burst of up to 32 flipped bits, and a seal is only ever
+compared with one computed by the same function in the same process. The
+covariance symmetry check is one compiled pass (:func:`flight._guard_core.covariance_symmetry`,
+~1.5 us) with the numpy formulation it replaces as the fallback.
 Cyclic calls allocate nothing but the small integers they return (preallocated
 scratch; tested with ``tests/alloc.py``).
 """
@@ -46,6 +54,14 @@ from operator import attrgetter
 import numpy as np
 
 from flight.mekf import Mekf
+
+try:
+    from flight import _guard_core as _core
+except ImportError:  # extension not built: zlib and numpy (slower, same detections)
+    _core = None
+
+_seal_crc = _core.crc32c if _core is not None and _core.hardware() else zlib.crc32
+"""CRC of the state seal: CRC-32C on the CPU instruction, else zlib's CRC-32 (docstring)."""
 
 __all__ = ["ParamGuard", "Upset", "PARAM_SCALARS", "ASYMMETRY_TOL",
            "PLAUSIBLE_SIGMAS"]
@@ -153,9 +169,8 @@ class ParamGuard:
 
     def _state_crc(self) -> int:
         mk = self.mk
-        c = zlib.crc32(mk._xs.data)
-        c = zlib.crc32(mk.q.data, c)
-        return zlib.crc32(mk.covariance.data, c)
+        crc = _seal_crc
+        return crc(mk.covariance, crc(mk.q, crc(mk._xs)))
 
     def seal(self) -> None:
         """Record the CRC of the state and covariance (end of the frame's filter work)."""
@@ -188,6 +203,15 @@ class ParamGuard:
             if (not lo * lo <= rn2 <= hi * hi or v0 * v0 + v1 * v1 + v2 * v2 > V_MAX_M_S ** 2
                     or np.greater(self._xabs, self._xlim, out=self._xgt).any()):
                 bad |= Upset.IMPLAUSIBLE
+        if _core is not None:  # the numpy formulation below in one pass
+            sym = _core.covariance_symmetry(p, ASYMMETRY_TOL)
+            if sym == 1:
+                bad |= Upset.NON_FINITE
+            elif sym == 2:
+                bad |= Upset.ASYMMETRIC
+            elif not mk._cholesky_ok():
+                bad |= Upset.NOT_PD
+            return self._count(int(bad))
         d, lim, sd = self._d, self._lim, self._sd
         # (a ufunc reading a transposed view, and ufunc.outer, allocate a whole
         # n x n buffer: copy the transpose first, form the outer product by matmul)

@@ -10,6 +10,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -310,10 +311,24 @@ def test_app_cli_shipped_emulated_config_exits_0():
 
 def test_app_checkpoint_writes_never_fsync_in_the_cyclic_thread(tmp_path, monkeypatch):
     """The periodic checkpoint's blocking I/O (fsync) runs in the writer thread; only the
-    final checkpoint at shutdown is written synchronously, after the frames have ended."""
+    final checkpoint at shutdown is written synchronously, after the frames have ended.
+
+    The simulated clock jumps to each deadline without waiting, so a loop that never
+    blocks would leave the writer only the GIL's switch interval (it coalesces, see
+    flight/checkpoint_writer.py); here each simulated wait also idles 1 ms of real time,
+    as the OBC idles most of each 10 ms frame, and the writer must keep up."""
     import threading
 
     from flight import checkpoint as ckpt
+    from flight.executive import SimulatedClock
+
+    sim_sleep = SimulatedClock.sleep_until_ns
+
+    def idle_then_sleep(self, t_ns):
+        time.sleep(0.001)
+        sim_sleep(self, t_ns)
+
+    monkeypatch.setattr(SimulatedClock, "sleep_until_ns", idle_then_sleep)
 
     real_fsync = ckpt.os.fsync
     calls = []
@@ -325,9 +340,11 @@ def test_app_checkpoint_writes_never_fsync_in_the_cyclic_thread(tmp_path, monkey
     monkeypatch.setattr(ckpt.os, "fsync", spy)
     app = make_app(tmp_path, checkpoint={"period_s": 1.0})
     app.run(duration_s=8.0)
-    in_frame = [c for c in calls if c[1]]
-    assert in_frame and all(name == "checkpoint-writer" for name, _ in in_frame), calls
-    assert not any(name == threading.main_thread().name for name, f in calls if f)
+    main = threading.main_thread().name
+    assert not any(name == main for name, f in calls if f), calls  # never inside a frame
+    n_main = sum(name == main for name, _ in calls)
+    assert all(name == main for name, _ in calls[-n_main:])  # main: only the final save
+    assert sum(name == "checkpoint-writer" for name, _ in calls) >= 5
     assert calls[-1][0] == threading.main_thread().name  # the final, synchronous save
     w = app.ckpt_writer
     assert w.written >= 5 and w.failed == 0
