@@ -446,6 +446,73 @@ static PyObject *py_attitude_block(PyObject *self, PyObject *const *args, Py_ssi
 
 /* ------------------------------------------------------------------ covariance transition */
 
+/* P <- Phi P Phi^T + Q (see transition_doc); n <= 64. T = phi_top P is computed
+ * row by row in blocks of 8 columns held in registers while the non-zero entries of
+ * the phi row are summed in order (the same additions, in the same order, as a
+ * row-streaming loop: bit-identical, fewer loads and stores). */
+static void transition_core(double *p, Py_ssize_t n, const Arr *PHI, const Arr *QD, Arr *T)
+{
+    int cols[64];
+    int nc = 0;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        int nz = 0;
+        for (int i = 0; i < 9 && !nz; i++)
+            nz = AT(*PHI, i, k) != 0.0;
+        if (nz)
+            cols[nc++] = (int)k;
+    }
+    double t[9][64], phi[9][64];
+    for (int i = 0; i < 9; i++)
+        for (int c = 0; c < nc; c++)
+            phi[i][c] = AT(*PHI, i, cols[c]);
+    for (int i = 0; i < 9; i++) {
+        double fl[64];
+        const double *rows[64];
+        int nl = 0;
+        for (int c = 0; c < nc; c++)
+            if (phi[i][c] != 0.0) {
+                fl[nl] = phi[i][c];
+                rows[nl++] = p + cols[c] * n;
+            }
+        double *ti = t[i];
+        Py_ssize_t j0 = 0;
+        for (; j0 + 8 <= n; j0 += 8) {
+            double acc[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+            for (int l = 0; l < nl; l++) {
+                const double f = fl[l], *pr = rows[l] + j0;
+                for (int jj = 0; jj < 8; jj++)
+                    acc[jj] += f * pr[jj];
+            }
+            for (int jj = 0; jj < 8; jj++)
+                ti[j0 + jj] = acc[jj];
+        }
+        for (Py_ssize_t j = j0; j < n; j++) {
+            double acc = 0.0;
+            for (int l = 0; l < nl; l++)
+                acc += fl[l] * rows[l][j];
+            ti[j] = acc;
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(*T, i, j) = ti[j];
+    }
+    /* P_dd = T phi_top^T + qd (upper triangle, mirrored) */
+    for (int i = 0; i < 9; i++)
+        for (int j = i; j < 9; j++) {
+            double s = 0.0;
+            for (int c = 0; c < nc; c++)
+                s += t[i][cols[c]] * phi[j][c];
+            s += 0.5 * (AT(*QD, i, j) + AT(*QD, j, i));
+            p[i * n + j] = s;
+            p[j * n + i] = s;
+        }
+    for (int i = 0; i < 9; i++)
+        for (Py_ssize_t j = 9; j < n; j++) {
+            double v = t[i][j];
+            p[i * n + j] = v;
+            p[j * n + i] = v;
+        }
+}
+
 PyDoc_STRVAR(transition_doc,
 "transition(P, phi_top, qd, t9n)\n"
 "\n"
@@ -474,52 +541,7 @@ static PyObject *py_transition(PyObject *self, PyObject *const *args, Py_ssize_t
         arr_release(a, 4);
         return NULL;
     }
-    double *p = a[P].p;
-    int cols[64];
-    int nc = 0;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        int nz = 0;
-        for (int i = 0; i < 9 && !nz; i++)
-            nz = AT(a[PHI], i, k) != 0.0;
-        if (nz)
-            cols[nc++] = (int)k;
-    }
-    /* T = phi_top P, skipping zero columns of phi_top (rows of P) */
-    double t[9][64], phi[9][64];
-    for (int i = 0; i < 9; i++)
-        for (int c = 0; c < nc; c++)
-            phi[i][c] = AT(a[PHI], i, cols[c]);
-    for (int i = 0; i < 9; i++) {
-        double *ti = t[i];
-        for (Py_ssize_t j = 0; j < n; j++)
-            ti[j] = 0.0;
-        for (int c = 0; c < nc; c++) {
-            double f = phi[i][c];
-            if (f == 0.0)
-                continue;
-            const double *prow = p + cols[c] * n;
-            for (Py_ssize_t j = 0; j < n; j++)
-                ti[j] += f * prow[j];
-        }
-        for (Py_ssize_t j = 0; j < n; j++)
-            AT(a[T], i, j) = ti[j];
-    }
-    /* P_dd = T phi_top^T + qd (upper triangle, mirrored) */
-    for (int i = 0; i < 9; i++)
-        for (int j = i; j < 9; j++) {
-            double s = 0.0;
-            for (int c = 0; c < nc; c++)
-                s += t[i][cols[c]] * phi[j][c];
-            s += 0.5 * (AT(a[QD], i, j) + AT(a[QD], j, i));
-            p[i * n + j] = s;
-            p[j * n + i] = s;
-        }
-    for (int i = 0; i < 9; i++)
-        for (Py_ssize_t j = 9; j < n; j++) {
-            double v = t[i][j];
-            p[i * n + j] = v;
-            p[j * n + i] = v;
-        }
+    transition_core(a[P].p, n, &a[PHI], &a[QD], &a[T]);
     arr_release(a, 4);
     Py_RETURN_NONE;
 }
@@ -628,6 +650,129 @@ static int inverse_spd(const double *s, int m, double *inv)
     return 0;
 }
 
+/* The arithmetic of fuse() (see fuse_doc) on validated arrays: m = rows of H (1..3),
+ * n <= 64, P C-contiguous n x n. Returns nis, or NaN when S is not positive definite
+ * or not finite (nothing written to P). */
+static double fuse_core(double *p, Py_ssize_t n, const Arr *Ha, const Arr *Ra, const Arr *Ya,
+                        double thr, int apply, Arr *CTa, Arr *Sa, Arr *SIa, Arr *KTa, Arr *DXa,
+                        Arr *INa, Arr *SGa)
+{
+    const int m = (int)Ha->n0;
+    /* non-zero columns of H */
+    int cols[64];
+    int nc = 0;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        int nz = 0;
+        for (int i = 0; i < m && !nz; i++)
+            nz = AT(*Ha, i, k) != 0.0;
+        if (nz)
+            cols[nc++] = (int)k;
+    }
+    /* C^T = H P */
+    double ct[3][64];
+    for (int i = 0; i < m; i++) {
+        for (Py_ssize_t j = 0; j < n; j++)
+            ct[i][j] = 0.0;
+        for (int c = 0; c < nc; c++) {
+            int k = cols[c];
+            double hk = AT(*Ha, i, k);
+            const double *prow = p + k * n;
+            for (Py_ssize_t j = 0; j < n; j++)
+                ct[i][j] += hk * prow[j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(*CTa, i, j) = ct[i][j];
+    }
+    /* S = C^T H^T + R */
+    double s[9], si[9];
+    for (int i = 0; i < m; i++)
+        for (int j = 0; j < m; j++) {
+            double v = AT(*Ra, i, j);
+            for (int c = 0; c < nc; c++)
+                v += ct[i][cols[c]] * AT(*Ha, j, cols[c]);
+            s[i * m + j] = v;
+            AT(*Sa, i, j) = v;
+        }
+    double y[3];
+    for (int i = 0; i < m; i++)
+        y[i] = AV(*Ya, i);
+    if (inverse_spd(s, m, si) < 0)
+        return NAN;
+    double nis = 0.0;
+    for (int i = 0; i < m; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < m; j++)
+            acc += si[i * m + j] * y[j];
+        nis += y[i] * acc;
+    }
+    for (int i = 0; i < m; i++)
+        for (int j = 0; j < m; j++)
+            AT(*SIa, i, j) = si[i * m + j];
+    for (int i = 0; i < 3; i++) {
+        AV(*INa, i) = i < m ? y[i] : 0.0;
+        AV(*SGa, i) = i < m ? sqrt(s[i * m + i] > 0.0 ? s[i * m + i] : 0.0) : 0.0;
+    }
+    if (!(nis <= thr) || !apply)
+        return nis;
+    /* K^T = S^-1 C^T ; dx = K y ; W = S K^T - C^T */
+    double kt[3][64], w[3][64];
+    for (int i = 0; i < m; i++)
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = 0.0;
+            for (int k = 0; k < m; k++)
+                v += si[i * m + k] * ct[k][j];
+            kt[i][j] = v;
+            AT(*KTa, i, j) = v;
+        }
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double v = 0.0;
+        for (int i = 0; i < m; i++)
+            v += y[i] * kt[i][j];
+        AV(*DXa, j) = v;
+    }
+    for (int i = 0; i < m; i++)
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = -ct[i][j];
+            for (int k = 0; k < m; k++)
+                v += s[i * m + k] * kt[k][j];
+            w[i][j] = v;
+        }
+    /* P += W^T K^T - K C^T  (= -K C^T - C K^T + K S K^T), upper triangle mirrored. One
+     * pass over each row of P for all m terms (added in the order k = 0, 1, 2, as m
+     * separate passes would: the same rounding, a third of the loads and stores); the
+     * inner loop runs along contiguous rows (vectorised). */
+    if (m == 3) {
+        const double *k0 = kt[0], *k1 = kt[1], *k2 = kt[2];
+        const double *c0 = ct[0], *c1 = ct[1], *c2 = ct[2];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double *prow = p + i * n;
+            const double w0 = w[0][i], w1 = w[1][i], w2 = w[2][i];
+            const double a0 = k0[i], a1 = k1[i], a2 = k2[i];
+            for (Py_ssize_t j = i; j < n; j++) {
+                double v = prow[j];
+                v += w0 * k0[j] - a0 * c0[j];
+                v += w1 * k1[j] - a1 * c1[j];
+                v += w2 * k2[j] - a2 * c2[j];
+                prow[j] = v;
+            }
+        }
+    } else {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double *prow = p + i * n;
+            for (int k = 0; k < m; k++) {
+                const double wi = w[k][i], ki = kt[k][i];
+                const double *ktk = kt[k], *ctk = ct[k];
+                for (Py_ssize_t j = i; j < n; j++)
+                    prow[j] += wi * ktk[j] - ki * ctk[j];
+            }
+        }
+    }
+    for (Py_ssize_t i = 1; i < n; i++)
+        for (Py_ssize_t j = 0; j < i; j++)
+            p[i * n + j] = p[j * n + i];
+    return nis;
+}
+
 PyDoc_STRVAR(fuse_doc,
 "fuse(P, H, R, y, threshold, apply, ct, s, s_inv, kt, dx, innov, sigma) -> nis\n"
 "\n"
@@ -674,104 +819,8 @@ static PyObject *py_fuse(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         arr_release(a, 11);
         return NULL;
     }
-    double *p = a[P].p;
-    /* non-zero columns of H */
-    int cols[64];
-    int nc = 0;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        int nz = 0;
-        for (int i = 0; i < m && !nz; i++)
-            nz = AT(a[H], i, k) != 0.0;
-        if (nz)
-            cols[nc++] = (int)k;
-    }
-    /* C^T = H P */
-    double ct[3][64];
-    for (int i = 0; i < m; i++) {
-        for (Py_ssize_t j = 0; j < n; j++)
-            ct[i][j] = 0.0;
-        for (int c = 0; c < nc; c++) {
-            int k = cols[c];
-            double hk = AT(a[H], i, k);
-            const double *prow = p + k * n;
-            for (Py_ssize_t j = 0; j < n; j++)
-                ct[i][j] += hk * prow[j];
-        }
-        for (Py_ssize_t j = 0; j < n; j++)
-            AT(a[CT], i, j) = ct[i][j];
-    }
-    /* S = C^T H^T + R */
-    double s[9], si[9];
-    for (int i = 0; i < m; i++)
-        for (int j = 0; j < m; j++) {
-            double v = AT(a[R], i, j);
-            for (int c = 0; c < nc; c++)
-                v += ct[i][cols[c]] * AT(a[H], j, cols[c]);
-            s[i * m + j] = v;
-            AT(a[S], i, j) = v;
-        }
-    double y[3];
-    for (int i = 0; i < m; i++)
-        y[i] = AV(a[Y], i);
-    if (inverse_spd(s, m, si) < 0) {
-        arr_release(a, 11);
-        return PyFloat_FromDouble(NAN);
-    }
-    double nis = 0.0;
-    for (int i = 0; i < m; i++) {
-        double acc = 0.0;
-        for (int j = 0; j < m; j++)
-            acc += si[i * m + j] * y[j];
-        nis += y[i] * acc;
-    }
-    for (int i = 0; i < m; i++)
-        for (int j = 0; j < m; j++)
-            AT(a[SI], i, j) = si[i * m + j];
-    for (int i = 0; i < 3; i++) {
-        AV(a[IN], i) = i < m ? y[i] : 0.0;
-        AV(a[SG], i) = i < m ? sqrt(s[i * m + i] > 0.0 ? s[i * m + i] : 0.0) : 0.0;
-    }
-    if (!(nis <= thr) || !apply) {
-        arr_release(a, 11);
-        return PyFloat_FromDouble(nis);
-    }
-    /* K^T = S^-1 C^T ; dx = K y ; W = S K^T - C^T */
-    double kt[3][64], w[3][64];
-    for (int i = 0; i < m; i++)
-        for (Py_ssize_t j = 0; j < n; j++) {
-            double v = 0.0;
-            for (int k = 0; k < m; k++)
-                v += si[i * m + k] * ct[k][j];
-            kt[i][j] = v;
-            AT(a[KT], i, j) = v;
-        }
-    for (Py_ssize_t j = 0; j < n; j++) {
-        double v = 0.0;
-        for (int i = 0; i < m; i++)
-            v += y[i] * kt[i][j];
-        AV(a[DX], j) = v;
-    }
-    for (int i = 0; i < m; i++)
-        for (Py_ssize_t j = 0; j < n; j++) {
-            double v = -ct[i][j];
-            for (int k = 0; k < m; k++)
-                v += s[i * m + k] * kt[k][j];
-            w[i][j] = v;
-        }
-    /* P += W^T K^T - K C^T  (= -K C^T - C K^T + K S K^T), upper triangle mirrored; the
-     * inner loop runs along contiguous rows (vectorised) */
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double *prow = p + i * n;
-        for (int k = 0; k < m; k++) {
-            const double wi = w[k][i], ki = kt[k][i];
-            const double *ktk = kt[k], *ctk = ct[k];
-            for (Py_ssize_t j = i; j < n; j++)
-                prow[j] += wi * ktk[j] - ki * ctk[j];
-        }
-    }
-    for (Py_ssize_t i = 1; i < n; i++)
-        for (Py_ssize_t j = 0; j < i; j++)
-            p[i * n + j] = p[j * n + i];
+    double nis = fuse_core(a[P].p, n, &a[H], &a[R], &a[Y], thr, apply, &a[CT], &a[S], &a[SI],
+                           &a[KT], &a[DX], &a[IN], &a[SG]);
     arr_release(a, 11);
     return PyFloat_FromDouble(nis);
 }
@@ -793,6 +842,30 @@ static void reset_rows_cols(double *p, Py_ssize_t n, Py_ssize_t i0, double h0, d
         for (int i = 0; i < 3; i++)
             row[i] = c0 * g[3 * i] + c1 * g[3 * i + 1] + c2 * g[3 * i + 2];
     }
+}
+
+/* The arithmetic of correct() (see correct_doc) on validated arrays; when att_corr is
+ * not NULL the attitude correction dx[i0:i0+3] is added to it first (the rate estimate's
+ * attitude corrections, Mekf._apply_correction). */
+static void correct_core(Arr *xs, const Arr *dx, Arr *qa, double *p, Py_ssize_t n,
+                         Py_ssize_t i0, int exact, Arr *att_corr)
+{
+    if (att_corr != NULL)
+        for (int i = 0; i < 3; i++)
+            AV(*att_corr, i) += AV(*dx, i0 + i);
+    for (Py_ssize_t j = 0; j < n; j++)
+        AV(*xs, j) += AV(*dx, j);
+    double h0 = 0.5 * AV(*xs, i0), h1 = 0.5 * AV(*xs, i0 + 1), h2 = 0.5 * AV(*xs, i0 + 2);
+    AV(*xs, i0) = AV(*xs, i0 + 1) = AV(*xs, i0 + 2) = 0.0;
+    double e = 1.0 / sqrt(1.0 + h0 * h0 + h1 * h1 + h2 * h2);
+    double dq[4] = {h0 * e, h1 * e, h2 * e, e}, q[4], out[4];
+    for (int i = 0; i < 4; i++)
+        q[i] = AV(*qa, i);
+    quat_mul_unit(dq, q, out);
+    for (int i = 0; i < 4; i++)
+        AV(*qa, i) = out[i];
+    if (exact)
+        reset_rows_cols(p, n, i0, h0, h1, h2);
 }
 
 PyDoc_STRVAR(correct_doc,
@@ -829,19 +902,7 @@ static PyObject *py_correct(PyObject *self, PyObject *const *args, Py_ssize_t na
         arr_release(a, 4);
         return NULL;
     }
-    for (Py_ssize_t j = 0; j < n; j++)
-        AV(a[XS], j) += AV(a[DX], j);
-    double h0 = 0.5 * AV(a[XS], i0), h1 = 0.5 * AV(a[XS], i0 + 1), h2 = 0.5 * AV(a[XS], i0 + 2);
-    AV(a[XS], i0) = AV(a[XS], i0 + 1) = AV(a[XS], i0 + 2) = 0.0;
-    double e = 1.0 / sqrt(1.0 + h0 * h0 + h1 * h1 + h2 * h2);
-    double dq[4] = {h0 * e, h1 * e, h2 * e, e}, q[4], out[4];
-    for (int i = 0; i < 4; i++)
-        q[i] = AV(a[Q], i);
-    quat_mul_unit(dq, q, out);
-    for (int i = 0; i < 4; i++)
-        AV(a[Q], i) = out[i];
-    if (exact)
-        reset_rows_cols(a[P].p, n, i0, h0, h1, h2);
+    correct_core(&a[XS], &a[DX], &a[Q], a[P].p, n, i0, exact, NULL);
     arr_release(a, 4);
     Py_RETURN_NONE;
 }
@@ -916,6 +977,54 @@ static void to_rotvec(const double q[4], double out[3])
     out[0] = k * ex; out[1] = k * ey; out[2] = k * ez;
 }
 
+/* The arithmetic of quaternion_model() (see its doc) on validated arrays; b = b_q
+ * (read only when ib >= 0). */
+static void quaternion_core(const double q[4], const double b[3], const double qm[4],
+                            Arr *H, Py_ssize_t ia, Py_ssize_t ib, Arr *Y, Arr *R,
+                            double r_var)
+{
+    double h[4], e[4], ab[9], jb[9];
+    if (r_var > 0.0)
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT((*R), i, j) = i == j ? r_var : 0.0;
+    if (ib >= 0) {
+        double b0 = b[0], b1 = b[1], b2 = b[2];
+        rotvec_quat(b0, b1, b2, e);
+        quat_mul_unit(e, q, h);
+        dcm(e, ab);
+        bias_jacobian(b0, b1, b2, jb);
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++) {
+                AT((*H), r, ia + c) = ab[3 * r + c];
+                AT((*H), r, ib + c) = jb[3 * r + c];
+            }
+        double rm[9], t[9];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                rm[3 * i + j] = AT((*R), i, j);
+        for (int i = 0; i < 3; i++) /* t = J R */
+            for (int j = 0; j < 3; j++)
+                t[3 * i + j] = jb[3 * i] * rm[j] + jb[3 * i + 1] * rm[3 + j]
+                               + jb[3 * i + 2] * rm[6 + j];
+        for (int i = 0; i < 3; i++) /* R = t J^T */
+            for (int j = 0; j < 3; j++)
+                AT((*R), i, j) = t[3 * i] * jb[3 * j] + t[3 * i + 1] * jb[3 * j + 1]
+                                 + t[3 * i + 2] * jb[3 * j + 2];
+    } else {
+        for (int i = 0; i < 4; i++)
+            h[i] = q[i];
+        for (int r = 0; r < 3; r++)
+            for (int c = 0; c < 3; c++)
+                AT((*H), r, ia + c) = r == c ? 1.0 : 0.0;
+    }
+    double hinv[4] = {-h[0], -h[1], -h[2], h[3]}, d[4], yv[3];
+    quat_mul_unit(qm, hinv, d);
+    to_rotvec(d, yv);
+    for (int i = 0; i < 3; i++)
+        AV((*Y), i) = yv[i];
+}
+
 PyDoc_STRVAR(quaternion_model_doc,
 "quaternion_model(q, b_q, q_meas, H, i_att, i_bq, y, R, r_var)\n"
 "\n"
@@ -951,50 +1060,15 @@ static PyObject *py_quaternion_model(PyObject *self, PyObject *const *args, Py_s
         arr_release(a, 6);
         return NULL;
     }
-    double q[4], qm[4], h[4], e[4], ab[9], jb[9];
+    double q[4], qm[4], b[3] = {0.0, 0.0, 0.0};
     for (int i = 0; i < 4; i++) {
         q[i] = AV(a[Q], i);
         qm[i] = AV(a[QM], i);
     }
-    if (r_var > 0.0)
+    if (ib >= 0)
         for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++)
-                AT(a[R], i, j) = i == j ? r_var : 0.0;
-    if (ib >= 0) {
-        double b0 = AV(a[BQ], 0), b1 = AV(a[BQ], 1), b2 = AV(a[BQ], 2);
-        rotvec_quat(b0, b1, b2, e);
-        quat_mul_unit(e, q, h);
-        dcm(e, ab);
-        bias_jacobian(b0, b1, b2, jb);
-        for (int r = 0; r < 3; r++)
-            for (int c = 0; c < 3; c++) {
-                AT(a[H], r, ia + c) = ab[3 * r + c];
-                AT(a[H], r, ib + c) = jb[3 * r + c];
-            }
-        double rm[9], t[9];
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++)
-                rm[3 * i + j] = AT(a[R], i, j);
-        for (int i = 0; i < 3; i++) /* t = J R */
-            for (int j = 0; j < 3; j++)
-                t[3 * i + j] = jb[3 * i] * rm[j] + jb[3 * i + 1] * rm[3 + j]
-                               + jb[3 * i + 2] * rm[6 + j];
-        for (int i = 0; i < 3; i++) /* R = t J^T */
-            for (int j = 0; j < 3; j++)
-                AT(a[R], i, j) = t[3 * i] * jb[3 * j] + t[3 * i + 1] * jb[3 * j + 1]
-                                 + t[3 * i + 2] * jb[3 * j + 2];
-    } else {
-        for (int i = 0; i < 4; i++)
-            h[i] = q[i];
-        for (int r = 0; r < 3; r++)
-            for (int c = 0; c < 3; c++)
-                AT(a[H], r, ia + c) = r == c ? 1.0 : 0.0;
-    }
-    double hinv[4] = {-h[0], -h[1], -h[2], h[3]}, d[4], yv[3];
-    quat_mul_unit(qm, hinv, d);
-    to_rotvec(d, yv);
-    for (int i = 0; i < 3; i++)
-        AV(a[Y], i) = yv[i];
+            b[i] = AV(a[BQ], i);
+    quaternion_core(q, b, qm, &a[H], ia, ib, &a[Y], &a[R], r_var);
     arr_release(a, 6);
     Py_RETURN_NONE;
 }
@@ -1087,6 +1161,43 @@ static void ecef_innovation(const GpsArgs *g, const double u[3])
     }
 }
 
+/* The arithmetic of gps_position_model() on validated arrays. */
+static void gps_position_core(GpsArgs *gp)
+{
+    const Arr *rot = &gp->a[2], *qa = &gp->a[3], *lev = &gp->a[4];
+    Arr *H = &gp->a[5];
+    double r[3], v[3], A[9];
+    double lag = gp->lag;
+    rv_at(&gp->a[0], &gp->a[1], lag, r, v);
+    if (lag < 0.0)
+        lag = 0.0;
+    if (gp->flag) {
+        double q[4] = {AV(*qa, 0), AV(*qa, 1), AV(*qa, 2), AV(*qa, 3)};
+        dcm(q, A);
+        for (int i = 0; i < 3; i++) /* + A^T l */
+            r[i] += A[i] * AV(*lev, 0) + A[3 + i] * AV(*lev, 1) + A[6 + i] * AV(*lev, 2);
+    }
+    ecef_innovation(gp, r);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            AT(*H, i, j) = AT(*rot, j, i);
+            AT(*H, i, 3 + j) = -lag * AT(*rot, j, i);
+        }
+    if (gp->flag) { /* -R^T A^T [l x] */
+        double lb0 = AV(*lev, 0), lb1 = AV(*lev, 1), lb2 = AV(*lev, 2);
+        const double lx[9] = {0.0, -lb2, lb1, lb2, 0.0, -lb0, -lb1, lb0, 0.0};
+        double m[9];
+        for (int i = 0; i < 3; i++) /* m = A^T [l x] */
+            for (int j = 0; j < 3; j++)
+                m[3 * i + j] = A[i] * lx[j] + A[3 + i] * lx[3 + j] + A[6 + i] * lx[6 + j];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT(*H, i, 6 + j) = -(AT(*rot, 0, i) * m[j] + AT(*rot, 1, i) * m[3 + j]
+                                     + AT(*rot, 2, i) * m[6 + j]);
+    }
+    fill_diag3(&gp->r, gp->r_var);
+}
+
 PyDoc_STRVAR(gps_position_model_doc,
 "gps_position_model(xs, acc, lag, rot, q, lever_body, use_lever, i_bp, H, y, R, r_var, z0, z1, z2)\n"
 "\n"
@@ -1102,40 +1213,29 @@ static PyObject *py_gps_position_model(PyObject *self, PyObject *const *args, Py
     GpsArgs g;
     if (gps_args(args, nargs, "gps_position_model", 1, 4, 1, &g) < 0)
         return NULL;
-    const Arr *rot = &g.a[2], *qa = &g.a[3], *lev = &g.a[4];
-    Arr *H = &g.a[5];
-    double r[3], v[3], A[9];
-    double lag = g.lag;
-    rv_at(&g.a[0], &g.a[1], lag, r, v);
-    if (lag < 0.0)
-        lag = 0.0;
-    if (g.flag) {
-        double q[4] = {AV(*qa, 0), AV(*qa, 1), AV(*qa, 2), AV(*qa, 3)};
-        dcm(q, A);
-        for (int i = 0; i < 3; i++) /* + A^T l */
-            r[i] += A[i] * AV(*lev, 0) + A[3 + i] * AV(*lev, 1) + A[6 + i] * AV(*lev, 2);
-    }
-    ecef_innovation(&g, r);
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            AT(*H, i, j) = AT(*rot, j, i);
-            AT(*H, i, 3 + j) = -lag * AT(*rot, j, i);
-        }
-    if (g.flag) { /* -R^T A^T [l x] */
-        double lb0 = AV(*lev, 0), lb1 = AV(*lev, 1), lb2 = AV(*lev, 2);
-        const double lx[9] = {0.0, -lb2, lb1, lb2, 0.0, -lb0, -lb1, lb0, 0.0};
-        double m[9];
-        for (int i = 0; i < 3; i++) /* m = A^T [l x] */
-            for (int j = 0; j < 3; j++)
-                m[3 * i + j] = A[i] * lx[j] + A[3 + i] * lx[3 + j] + A[6 + i] * lx[6 + j];
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++)
-                AT(*H, i, 6 + j) = -(AT(*rot, 0, i) * m[j] + AT(*rot, 1, i) * m[3 + j]
-                                     + AT(*rot, 2, i) * m[6 + j]);
-    }
-    fill_diag3(&g.r, g.r_var);
+    gps_position_core(&g);
     gps_release(&g);
     Py_RETURN_NONE;
+}
+
+/* The arithmetic of gps_velocity_model() on validated arrays. */
+
+static void gps_velocity_core(GpsArgs *gp)
+{
+    const Arr *rot = &gp->a[2], *w = &gp->a[3], *nrw = &gp->a[4];
+    Arr *H = &gp->a[5];
+    double r[3], v[3];
+    rv_at(&gp->a[0], &gp->a[1], gp->lag, r, v);
+    double w0 = AV(*w, 0), w1 = AV(*w, 1), w2 = AV(*w, 2);
+    double q[3] = {v[0] - (w1 * r[2] - w2 * r[1]), v[1] - (w2 * r[0] - w0 * r[2]),
+                   v[2] - (w0 * r[1] - w1 * r[0])};
+    ecef_innovation(gp, q);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            AT(*H, i, j) = AT(*nrw, i, j);
+            AT(*H, i, 3 + j) = AT(*rot, j, i);
+        }
+    fill_diag3(&gp->r, gp->r_var);
 }
 
 PyDoc_STRVAR(gps_velocity_model_doc,
@@ -1151,20 +1251,7 @@ static PyObject *py_gps_velocity_model(PyObject *self, PyObject *const *args, Py
     GpsArgs g;
     if (gps_args(args, nargs, "gps_velocity_model", 1, 3, 2, &g) < 0)
         return NULL;
-    const Arr *rot = &g.a[2], *w = &g.a[3], *nrw = &g.a[4];
-    Arr *H = &g.a[5];
-    double r[3], v[3];
-    rv_at(&g.a[0], &g.a[1], g.lag, r, v);
-    double w0 = AV(*w, 0), w1 = AV(*w, 1), w2 = AV(*w, 2);
-    double q[3] = {v[0] - (w1 * r[2] - w2 * r[1]), v[1] - (w2 * r[0] - w0 * r[2]),
-                   v[2] - (w0 * r[1] - w1 * r[0])};
-    ecef_innovation(&g, q);
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            AT(*H, i, j) = AT(*nrw, i, j);
-            AT(*H, i, 3 + j) = AT(*rot, j, i);
-        }
-    fill_diag3(&g.r, g.r_var);
+    gps_velocity_core(&g);
     gps_release(&g);
     Py_RETURN_NONE;
 }
@@ -1316,6 +1403,16 @@ static PyObject *py_imu_refresh(PyObject *self, PyObject *const *args, Py_ssize_
 
 /* ------------------------------------------------------------------ integrity */
 
+static void symmetrize_core(double *p, Py_ssize_t n)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = i + 1; j < n; j++) {
+            double v = 0.5 * (p[i * n + j] + p[j * n + i]);
+            p[i * n + j] = v;
+            p[j * n + i] = v;
+        }
+}
+
 PyDoc_STRVAR(symmetrize_doc,
 "symmetrize(P)\n\nP <- (P + P^T) / 2 in place.");
 
@@ -1326,24 +1423,73 @@ static PyObject *py_symmetrize(PyObject *self, PyObject *arg)
         arr_release(a, 1);
         return NULL;
     }
-    const Py_ssize_t n = a[0].n0;
-    double *p = a[0].p;
-    for (Py_ssize_t i = 0; i < n; i++)
-        for (Py_ssize_t j = i + 1; j < n; j++) {
-            double v = 0.5 * (p[i * n + j] + p[j * n + i]);
-            p[i * n + j] = v;
-            p[j * n + i] = v;
-        }
+    symmetrize_core(a[0].p, a[0].n0);
     arr_release(a, 1);
     Py_RETURN_NONE;
+}
+
+/* Cholesky factorisation P = U^T U in place on the upper triangle of u (row-major,
+ * n x n; the strict lower triangle is neither read nor written). Right-looking
+ * (outer-product) form: after pivot j, row j is scaled and its outer product is
+ * subtracted from the trailing rows, so every inner loop runs along a contiguous row
+ * (vectorised; Golub and Van Loan, Matrix Computations, 4th ed., alg. 4.2.2 on the
+ * transpose). Returns 1 when every pivot is positive and finite, i.e. P is positive
+ * definite (a NaN or Inf anywhere in the triangle reaches a later pivot), else 0. */
+static int chol_upper(double *u, Py_ssize_t n)
+{
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double *uj = u + j * n;
+        double d = uj[j];
+        if (!(d > 0.0 && isfinite(d)))
+            return 0;
+        d = sqrt(d);
+        uj[j] = d;
+        const double r = 1.0 / d; /* one division per pivot: divisions are slow */
+        for (Py_ssize_t k = j + 1; k < n; k++)
+            uj[k] *= r;
+        for (Py_ssize_t i = j + 1; i < n; i++) {
+            const double a = uj[i];
+            double *ui = u + i * n;
+            for (Py_ssize_t k = i; k < n; k++)
+                ui[k] -= a * uj[k];
+        }
+    }
+    return 1;
+}
+
+/* u := the upper triangle of P (transposed from its lower triangle when from_lower, else
+ * copied row by row: the same for a symmetric P), with identity rows and columns for
+ * the states j with skip[j] != 0 and P[j, j] == 0; then chol_upper. */
+static int chol_prepare_and_factor(const double *p, double *u, Py_ssize_t n, const Arr *skipa,
+                                   int from_lower)
+{
+    int skip[64], any_skip = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        skip[i] = AV(*skipa, i) != 0.0 && p[i * n + i] == 0.0;
+        any_skip |= skip[i];
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double *ui = u + i * n;
+        if (from_lower)
+            for (Py_ssize_t j = i; j < n; j++)
+                ui[j] = p[j * n + i];
+        else
+            memcpy(ui + i, p + i * n + i, (size_t)(n - i) * sizeof(double));
+        if (any_skip)
+            for (Py_ssize_t j = i; j < n; j++)
+                if (skip[i] || skip[j])
+                    ui[j] = (i == j) ? 1.0 : 0.0;
+    }
+    return chol_upper(u, n);
 }
 
 PyDoc_STRVAR(cholesky_ok_doc,
 "cholesky_ok(P, L, skip) -> bool\n"
 "\n"
 "True when P (symmetric, lower triangle read) is positive definite: its lower\n"
-"Cholesky factor is computed into L (column-oriented Cholesky-Crout; Golub\n"
-"and Van Loan, Matrix Computations, 4th ed., sec. 4.2) and every pivot is positive and finite. Indices j with skip[j] != 0\n"
+"Cholesky factor is computed into L (right-looking outer-product form on the\n"
+"transpose; Golub and Van Loan, Matrix Computations, 4th ed., sec. 4.2) and\n"
+"every pivot is positive and finite. Indices j with skip[j] != 0\n"
 "and P[j, j] == 0 (states known exactly) are factored as the identity's.");
 
 static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -1366,43 +1512,265 @@ static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_
         arr_release(a, 3);
         return NULL;
     }
-    /* L := lower triangle of P (identity rows/columns for the skipped states) */
-    int skip[64], any_skip = 0;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        skip[i] = AV(a[2], i) != 0.0 && p[i * n + i] == 0.0;
-        any_skip |= skip[i];
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        memcpy(l + i * n, p + i * n, (size_t)(i + 1) * sizeof(double));
-        if (any_skip)
-            for (Py_ssize_t j = 0; j <= i; j++)
-                if (skip[i] || skip[j])
-                    l[i * n + j] = (i == j) ? 1.0 : 0.0;
-    }
-    /* column-oriented factorisation in place (j outer): L[i][j] = (L[i][j] - L[i][:j] . L[j][:j])
-     * / L[j][j] for i > j */
-    int ok = 1;
-    for (Py_ssize_t j = 0; j < n; j++) {
-        double *lj = l + j * n;
-        double d = lj[j] - dot(lj, lj, j);
-        if (!(d > 0.0 && isfinite(d))) {
-            ok = 0;
-            break;
-        }
-        d = sqrt(d);
-        lj[j] = d;
-        const double r = 1.0 / d; /* one division per column: divisions are slow */
-        for (Py_ssize_t i = j + 1; i < n; i++) {
-            double *li = l + i * n;
-            li[j] = (li[j] - dot(li, lj, j)) * r;
-        }
-    }
+    /* U := lower triangle of P, transposed (identity rows/columns for the skipped states);
+     * factor P = U^T U in place; L = U^T */
+    int ok = chol_prepare_and_factor(p, l, n, &a[2], 1);
     for (Py_ssize_t i = 0; i < n; i++)
-        for (Py_ssize_t j = i + 1; j < n; j++)
+        for (Py_ssize_t j = i + 1; j < n; j++) {
+            l[j * n + i] = l[i * n + j];
             l[i * n + j] = 0.0;
+        }
     arr_release(a, 3);
     return PyBool_FromLong(ok);
 }
+
+/* ------------------------------------------------------------------ workspace */
+
+/* A Workspace holds the buffers of one filter's preallocated arrays (acquired once at
+ * construction, shapes checked once), so that the per-update calls pass only scalars:
+ * acquiring a numpy buffer costs ~0.1 us, and a 3-row update touches ~20 arrays. The
+ * arrays must never be rebound by the filter (they are filled in place); the Earth
+ * rotation is passed per call because EarthOrientation objects are replaced. */
+
+enum {
+    W_P, W_L, W_SKIP, W_PHIACC, W_QACC, W_T9N, W_XS, W_Q, W_DX, W_ATTCORR, W_ACC, W_LEVER,
+    W_OMEGAE, W_NRW, W_Y, W_R, W_CT, W_S, W_SI, W_KT, W_HPOS, W_HVEL, W_HQUAT,
+    W_IN0, W_IN1, W_IN2, W_SG0, W_SG1, W_SG2, W_NARR
+};
+
+/* update() flags (flight/mekf.py has the same values) */
+#define WF_PREPARE 1  /* first gain of the filter step: flush, symmetrise, Cholesky proof */
+#define WF_PENDING 2  /* an accumulated transition is pending (accumulated mode) */
+#define WF_APPLY 4    /* apply an accepted update (not while re-initialising) */
+#define WF_JACOBIAN 8 /* covariance reset Jacobian of the attitude reset */
+#define WF_ATTCORR 16 /* add the attitude correction to att_corr (rate estimate) */
+#define WF_LEVER 32   /* GPS position: the lever arm is non-zero */
+
+typedef struct {
+    PyObject_HEAD
+    Arr a[W_NARR];
+    Py_ssize_t n, i_att, i_bq, i_bp, i_bv;
+} Workspace;
+
+static void ws_dealloc(Workspace *w)
+{
+    arr_release(w->a, W_NARR);
+    Py_TYPE(w)->tp_free((PyObject *)w);
+}
+
+static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
+{
+    PyObject *arrays;
+    Py_ssize_t i_att, i_bq, i_bp, i_bv;
+    if (kw != NULL && PyDict_GET_SIZE(kw) != 0) {
+        PyErr_SetString(PyExc_TypeError, "Workspace() takes no keyword arguments");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "O!nnnn", &PyTuple_Type, &arrays, &i_att, &i_bq, &i_bp, &i_bv))
+        return NULL;
+    if (PyTuple_GET_SIZE(arrays) != W_NARR) {
+        PyErr_Format(PyExc_ValueError, "Workspace: expected %d arrays", (int)W_NARR);
+        return NULL;
+    }
+    Workspace *w = (Workspace *)type->tp_alloc(type, 0);
+    if (w == NULL)
+        return NULL;
+    memset(w->a, 0, sizeof(w->a));
+    Arr *a = w->a;
+#define G(i, nd, s0, s1, wr, name) arr_get(PyTuple_GET_ITEM(arrays, i), &a[i], nd, s0, s1, wr, name) < 0
+    if (G(W_P, 2, -1, -1, 1, "P") || square_contiguous(&a[W_P], "P") < 0) {
+        Py_DECREF(w);
+        return NULL;
+    }
+    const Py_ssize_t n = a[W_P].n0;
+    w->n = n;
+    if (n < 9 || n > 64 || i_att < 0 || i_att + 3 > n || i_bq + 3 > n || i_bp + 3 > n
+        || i_bv + 3 > n) {
+        PyErr_SetString(PyExc_ValueError, "Workspace: n must be 9..64 and the indices in range");
+        Py_DECREF(w);
+        return NULL;
+    }
+    if (G(W_L, 2, n, n, 1, "L") || square_contiguous(&a[W_L], "L") < 0
+        || G(W_SKIP, 1, n, 1, 0, "skip") || G(W_PHIACC, 2, 9, n, 1, "phi_acc")
+        || G(W_QACC, 2, 9, 9, 1, "q_acc") || G(W_T9N, 2, 9, n, 1, "t9n")
+        || G(W_XS, 1, n, 1, 1, "xs") || G(W_Q, 1, 4, 1, 1, "q") || G(W_DX, 1, n, 1, 1, "dx")
+        || G(W_ATTCORR, 1, 3, 1, 1, "att_corr") || G(W_ACC, 1, 3, 1, 0, "acc")
+        || G(W_LEVER, 1, 3, 1, 0, "lever") || G(W_OMEGAE, 1, 3, 1, 0, "omega_e")
+        || G(W_NRW, 2, 3, 3, 0, "neg_rt_wx") || G(W_Y, 1, 3, 1, 1, "y")
+        || G(W_R, 2, 3, 3, 1, "R") || G(W_CT, 2, 3, n, 1, "ct") || G(W_S, 2, 3, 3, 1, "s")
+        || G(W_SI, 2, 3, 3, 1, "s_inv") || G(W_KT, 2, 3, n, 1, "kt")
+        || G(W_HPOS, 2, 3, n, 1, "h_pos") || G(W_HVEL, 2, 3, n, 1, "h_vel")
+        || G(W_HQUAT, 2, 3, n, 1, "h_quat") || G(W_IN0, 1, 3, 1, 1, "innov0")
+        || G(W_IN1, 1, 3, 1, 1, "innov1") || G(W_IN2, 1, 3, 1, 1, "innov2")
+        || G(W_SG0, 1, 3, 1, 1, "sigma0") || G(W_SG1, 1, 3, 1, 1, "sigma1")
+        || G(W_SG2, 1, 3, 1, 1, "sigma2")) {
+        Py_DECREF(w);
+        return NULL;
+    }
+#undef G
+    w->i_att = i_att;
+    w->i_bq = i_bq;
+    w->i_bp = i_bp;
+    w->i_bv = i_bv;
+    return (PyObject *)w;
+}
+
+static void ws_flush(Workspace *w)
+{
+    Arr *a = w->a;
+    const Py_ssize_t n = w->n;
+    transition_core(a[W_P].p, n, &a[W_PHIACC], &a[W_QACC], &a[W_T9N]);
+    for (int i = 0; i < 9; i++) {
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT(a[W_PHIACC], i, j) = i == j ? 1.0 : 0.0;
+        for (int j = 0; j < 9; j++)
+            AT(a[W_QACC], i, j) = 0.0;
+    }
+}
+
+/* flush when pending, symmetrise, Cholesky proof: 1 when P is positive definite */
+static int ws_prepare(Workspace *w, int pending)
+{
+    if (pending)
+        ws_flush(w);
+    symmetrize_core(w->a[W_P].p, w->n);
+    return chol_prepare_and_factor(w->a[W_P].p, w->a[W_L].p, w->n, &w->a[W_SKIP], 0);
+}
+
+PyDoc_STRVAR(ws_flush_doc,
+"flush()\n\nMekf._flush: P <- Phi_acc P Phi_acc^T + Q_acc (transition), then phi_acc = [I 0]\n"
+"and q_acc = 0.");
+
+static PyObject *py_ws_flush(Workspace *w, PyObject *unused)
+{
+    ws_flush(w);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(ws_prepare_doc,
+"prepare(pending) -> bool\n\nBefore the first gain of a filter step: flush() when pending,\n"
+"P <- (P + P^T) / 2, and the Cholesky proof that P is positive definite (as\n"
+"cholesky_ok with P's upper triangle; L receives the upper factor U = L^T).");
+
+static PyObject *py_ws_prepare(Workspace *w, PyObject *arg)
+{
+    int pending = PyObject_IsTrue(arg);
+    if (pending < 0)
+        return NULL;
+    return PyBool_FromLong(ws_prepare(w, pending));
+}
+
+PyDoc_STRVAR(ws_update_doc,
+"update(kind, flags, threshold, var, lag, z0, z1, z2, z3, rot) -> nis\n"
+"\n"
+"One 3-row measurement update of Mekf in one call, on the held arrays:\n"
+"kind 0: gps_position_model (z = ECEF position, lever arm when flags & 32, H = h_pos,\n"
+"rot = ECEF -> GCRF); kind 1: gps_velocity_model (3-d, H = h_vel); kind 2:\n"
+"quaternion_model (z0..z3 = the unit q_meas; var > 0 sets R = var I, else R holds the\n"
+"caller's covariance; H = h_quat; rot unused, may be None). Then, when flags & 1\n"
+"(first gain of the filter step), prepare(flags & 2); if P is not positive definite\n"
+"returns -inf with nothing fused. Else fuse (innovation statistics into innov/sigma\n"
+"of kind; K^T, C^T, S, S^-1 into kt, ct, s, s_inv) and, when nis <= threshold and\n"
+"flags & 4, correct (flags & 8: reset Jacobian; flags & 16: dalpha added to att_corr).\n"
+"Returns nis (NaN when S is not positive definite or not finite).");
+
+static PyObject *py_ws_update(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 10, "update") < 0)
+        return NULL;
+    long kind = PyLong_AsLong(args[0]);
+    long flags = PyLong_AsLong(args[1]);
+    double thr = PyFloat_AsDouble(args[2]), var = PyFloat_AsDouble(args[3]);
+    double lag = PyFloat_AsDouble(args[4]);
+    double z[4];
+    for (int i = 0; i < 4; i++)
+        z[i] = PyFloat_AsDouble(args[5 + i]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (kind < 0 || kind > 2) {
+        PyErr_SetString(PyExc_ValueError, "update: kind must be 0, 1 or 2");
+        return NULL;
+    }
+    Arr *a = w->a;
+    const Py_ssize_t n = w->n;
+    Arr *H;
+    if (kind == 2) {
+        double q[4], b[3] = {0.0, 0.0, 0.0};
+        for (int i = 0; i < 4; i++)
+            q[i] = AV(a[W_Q], i);
+        if (w->i_bq >= 0)
+            for (int i = 0; i < 3; i++)
+                b[i] = AV(a[W_XS], w->i_bq + i);
+        H = &a[W_HQUAT];
+        quaternion_core(q, b, z, H, w->i_att, w->i_bq, &a[W_Y], &a[W_R], var);
+    } else {
+        GpsArgs g; /* shallow copies of the held arrays: never released here */
+        memset(&g, 0, sizeof(g));
+        if (arr_get(args[9], &g.a[2], 2, 3, 3, 0, "rot") < 0) {
+            arr_release(&g.a[2], 1);
+            return NULL;
+        }
+        g.a[0] = a[W_XS];
+        g.a[1] = a[W_ACC];
+        g.a[6] = a[W_Y];
+        g.r = a[W_R];
+        g.lag = lag;
+        g.r_var = var;
+        g.z[0] = z[0]; g.z[1] = z[1]; g.z[2] = z[2];
+        if (kind == 0) {
+            g.a[3] = a[W_Q];
+            g.a[4] = a[W_LEVER];
+            g.a[5] = a[W_HPOS];
+            g.flag = (flags & WF_LEVER) != 0;
+            g.ib = w->i_bp;
+            gps_position_core(&g);
+        } else {
+            g.a[3] = a[W_OMEGAE];
+            g.a[4] = a[W_NRW];
+            g.a[5] = a[W_HVEL];
+            g.ib = w->i_bv;
+            gps_velocity_core(&g);
+        }
+        H = kind == 0 ? &a[W_HPOS] : &a[W_HVEL];
+        arr_release(&g.a[2], 1);
+    }
+    if ((flags & WF_PREPARE) && !ws_prepare(w, (flags & WF_PENDING) != 0))
+        return PyFloat_FromDouble(-INFINITY);
+    const int apply = (flags & WF_APPLY) != 0;
+    double nis = fuse_core(a[W_P].p, n, H, &a[W_R], &a[W_Y], thr, apply, &a[W_CT], &a[W_S],
+                           &a[W_SI], &a[W_KT], &a[W_DX], &a[W_IN0 + kind], &a[W_SG0 + kind]);
+    if (nis <= thr && apply)
+        correct_core(&a[W_XS], &a[W_DX], &a[W_Q], a[W_P].p, n, w->i_att,
+                     (flags & WF_JACOBIAN) != 0, (flags & WF_ATTCORR) ? &a[W_ATTCORR] : NULL);
+    return PyFloat_FromDouble(nis);
+}
+
+static PyMethodDef ws_methods[] = {
+    {"flush", (PyCFunction)py_ws_flush, METH_NOARGS, ws_flush_doc},
+    {"prepare", (PyCFunction)py_ws_prepare, METH_O, ws_prepare_doc},
+    {"update", (PyCFunction)(void (*)(void))py_ws_update, METH_FASTCALL, ws_update_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+PyDoc_STRVAR(ws_doc,
+"Workspace(arrays, i_att, i_bq, i_bp, i_bv)\n"
+"\n"
+"The buffers of one filter's arrays, held for the life of the object (Mekf builds\n"
+"it in __init__; flight/mekf.py lists the order): P, L, skip, phi_acc, q_acc, t9n,\n"
+"xs, q, dx, att_corr, acc, lever, omega_e, neg_rt_wx, y, R, ct, s, s_inv, kt,\n"
+"h_pos, h_vel, h_quat, innov[0..2], sigma[0..2]. i_bq, i_bp, i_bv < 0: block\n"
+"not estimated.");
+
+static PyTypeObject WorkspaceType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "flight._mekf_core.Workspace",
+    .tp_basicsize = sizeof(Workspace),
+    .tp_dealloc = (destructor)ws_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = ws_doc,
+    .tp_methods = ws_methods,
+    .tp_new = ws_new,
+};
 
 /* ------------------------------------------------------------------ module */
 
@@ -1442,5 +1810,16 @@ static struct PyModuleDef moduledef = {
 
 PyMODINIT_FUNC PyInit__mekf_core(void)
 {
-    return PyModule_Create(&moduledef);
+    if (PyType_Ready(&WorkspaceType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&moduledef);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&WorkspaceType);
+    if (PyModule_AddObject(m, "Workspace", (PyObject *)&WorkspaceType) < 0) {
+        Py_DECREF(&WorkspaceType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

@@ -160,6 +160,15 @@ _MEAS_BIT = (int(MekfStatus.POS_REJECTED), int(MekfStatus.VEL_REJECTED),
              int(MekfStatus.QUAT_REJECTED), int(MekfStatus.VEC_REJECTED))
 _STATUS_CACHE: dict[int, MekfStatus] = {}
 
+# flags of flight._mekf_core.Workspace.update (the same values as in _mekf_core.c)
+_WF_PREPARE = 1  # first gain of the filter step: flush, symmetrise, Cholesky proof
+_WF_PENDING = 2  # an accumulated transition is pending
+_WF_APPLY = 4  # apply an accepted update (not while re-initialising)
+_WF_JACOBIAN = 8  # covariance reset Jacobian of the attitude reset
+_WF_ATTCORR = 16  # add the attitude correction to the rate estimate's _att_corr
+_WF_LEVER = 32  # GPS position: non-zero lever arm
+_NEG_INF = -math.inf
+
 
 def _status_word(v: int) -> MekfStatus:
     s = _STATUS_CACHE.get(v)
@@ -459,6 +468,28 @@ class Mekf:
         self._ro = {name: ro(a) for name, a in
                     (("r", self.r), ("v", self.v), ("q", self.q), ("P", self.P))}
         self._ro.update({name: ro(a) for name, a in self._nominal.items()})
+
+        # ---- compiled workspace: the buffers of the arrays above, held once (the arrays
+        # are filled in place and never rebound), so that an update is one call with
+        # scalar arguments (Mekf._update3). Subclasses that override _fuse or
+        # _apply_correction (hil.budget.RecordingMekf) keep the step-by-step path.
+        self._ws = None
+        if self._core is not None:
+            idx = self.index
+            self._ws = self._core.Workspace(
+                (self.P, self._chol, self._zero_prior_mask, self._phi_acc, self._q_acc,
+                 self._t9n, self._xs, self.q, self._dx, self._att_corr, self._acc_eci,
+                 self.lever_arm_body_m, self._omega_e, self._neg_rt_wx, self._y[2],
+                 self._r_meas[2], self._ct[2], self._s[2], self._s_inv[2], self._kt[2],
+                 *self._h_kind, *(self.stats[k].innovation for k in range(3)),
+                 *(self.stats[k].sigma for k in range(3))),
+                idx["att"].start, idx["b_q"].start if "b_q" in idx else -1, self._i_bp,
+                self._i_bv)
+        self._fast = (self._ws is not None and type(self)._fuse is Mekf._fuse
+                      and type(self)._apply_correction is Mekf._apply_correction)
+        self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
+                          | (_WF_ATTCORR if self.rate_tau_s > 0.0 else 0)
+                          | (_WF_LEVER if self._has_lever_arm else 0))
 
     def _initial_variances(self, s: Mapping[str, float]) -> np.ndarray:
         per_block = {
@@ -998,7 +1029,10 @@ class Mekf:
 
     def _flush(self) -> None:
         """Apply the accumulated transition (accumulated mode) before P is used."""
-        if self._acc_pending:
+        if self._acc_pending and self._ws is not None:  # the same in one call
+            self._ws.flush()
+            self._acc_pending = False
+        elif self._acc_pending:
             self._apply_transition(self._phi_acc, self._q_acc)
             self._phi_acc.fill(0.0)
             for i in range(9):
@@ -1060,8 +1094,13 @@ class Mekf:
         p = self.P
         if self._sane_t != self.t_s:  # once per filter step: P must be sane before a gain
             self._sane_t = self.t_s
-            self._symmetrize_covariance()
-            if not self._cholesky_ok():
+            if self._ws is not None:  # (flush,) symmetrise and Cholesky in one call
+                ok = self._ws.prepare(self._acc_pending)
+                self._acc_pending = False
+            else:
+                self._symmetrize_covariance()
+                ok = self._cholesky_ok()
+            if not ok:
                 self._declare_divergence()
                 self._reject(kind, Reject.INVALID)
                 return False
@@ -1145,6 +1184,48 @@ class Mekf:
         st.consecutive_gate = 0
         st.last_reject = Reject.NONE
         self._st &= ~_MEAS_BIT[kind]
+        return True
+
+    def _update3(self, kind: int, t_s: float, var: float, z0: float, z1: float, z2: float,
+                 z3: float, rot) -> bool:
+        """A 3-row update (GPS position, 3-d GPS velocity, inertial quaternion) in one
+        compiled call: the model, once per filter step the flush + symmetrisation +
+        Cholesky proof, the gate, the gain, the Joseph form and the correction
+        (:class:`flight._mekf_core.Workspace`). The same arithmetic and the same
+        bookkeeping as the model kernel, :meth:`_fuse` and :meth:`_accepted`; used
+        when the compiled backend is built, the filter is not re-initialising, and
+        the class does not override ``_fuse`` / ``_apply_correction``.
+        """
+        st = self.stats[kind]
+        thr = st.threshold[3]
+        flags = self._ws_flags
+        if self._sane_t != self.t_s or self._acc_pending:  # first gain of this filter step
+            self._sane_t = self.t_s
+            flags |= (_WF_PREPARE | _WF_PENDING) if self._acc_pending else _WF_PREPARE
+            self._acc_pending = False
+        self._last_m = 3
+        self._h[2] = self._h_kind[kind]
+        nis = self._ws.update(kind, flags, thr, var, self.t_s - t_s, z0, z1, z2, z3, rot)
+        if nis != nis:  # S not positive definite or not finite
+            self._reject(kind, Reject.INVALID)
+            return False
+        if nis == _NEG_INF:  # P not positive definite: nothing fused
+            self._declare_divergence()
+            self._reject(kind, Reject.INVALID)
+            return False
+        st.dim = 3
+        st.nis = nis
+        st.t_s = t_s
+        st.test_ratio = nis / thr
+        if not (nis <= thr):
+            self._reject(kind, Reject.GATE)
+            return False
+        st.accepted += 1
+        st.consecutive_gate = 0
+        st.last_reject = Reject.NONE
+        self._st &= ~_MEAS_BIT[kind]
+        if self._imu_sk:
+            self._imu_dirty = True
         return True
 
     def _apply_correction(self) -> None:
@@ -1236,6 +1317,10 @@ class Mekf:
         sig = self.r_pos_var if sigma_m is None else sigma_m * sigma_m
         if not self._precheck(Meas.POSITION, t_s, math.isfinite(x0 + x1 + x2 + sig) and sig > 0):
             return False
+        if self._fast and not self._st & _REINIT:  # everything in one compiled call
+            if t_s != self._earth_t:
+                self._update_earth(t_s)
+            return self._update3(0, t_s, sig, x0, x1, x2, 0.0, self.eo.ecef_to_gcrf)
         if self._acc_pending:
             self._flush()
         self._update_earth(t_s)
@@ -1293,6 +1378,10 @@ class Mekf:
         sig = self.r_vel_var if sigma_m_s is None else sigma_m_s * sigma_m_s
         if not self._precheck(Meas.VELOCITY, t_s, math.isfinite(z0 + z1 + z2 + sig) and sig > 0):
             return False
+        if self._fast and not (horizontal_only or self._st & _REINIT):  # in one compiled call
+            if t_s != self._earth_t:
+                self._update_earth(t_s)
+            return self._update3(1, t_s, sig, z0, z1, z2, 0.0, self.eo.ecef_to_gcrf)
         if self._acc_pending:
             self._flush()
         self._update_earth(t_s)
@@ -1383,6 +1472,16 @@ class Mekf:
             finite = False
         if not self._precheck(Meas.QUATERNION, t_s, finite):
             return False
+        if self._fast and frame == "inertial" and not self._st & _REINIT:  # in one call
+            e = 1.0 / math.sqrt(nq)  # |q| within 1e-3 of 1 (checked above)
+            var = self.r_quat_var
+            if cov_rad2 is not None:
+                rm = self._r_meas[2]
+                for a in range(3):
+                    for b in range(3):
+                        rm[a, b] = 0.5 * (cov_rad2[a][b] + cov_rad2[b][a])
+                var = -1.0
+            return self._update3(2, t_s, var, q0 * e, q1 * e, q2 * e, q3 * e, None)
         if self._acc_pending:
             self._flush()
         qi = self._q_meas_i
