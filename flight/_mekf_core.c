@@ -477,6 +477,21 @@ static void transition_core(double *p, Py_ssize_t n, const Arr *PHI, const Arr *
         double *ti = t[i];
         Py_ssize_t j0 = 0;
         for (; j0 + 8 <= n; j0 += 8) {
+#if defined(__GNUC__)
+            v2d c0 = {0.0, 0.0}, c1 = {0.0, 0.0}, c2 = {0.0, 0.0}, c3 = {0.0, 0.0};
+            for (int l = 0; l < nl; l++) {
+                const double *pr = rows[l] + j0;
+                const v2d f = {fl[l], fl[l]};
+                c0 += f * *(const v2d *)pr;
+                c1 += f * *(const v2d *)(pr + 2);
+                c2 += f * *(const v2d *)(pr + 4);
+                c3 += f * *(const v2d *)(pr + 6);
+            }
+            *(v2d *)(ti + j0) = c0;
+            *(v2d *)(ti + j0 + 2) = c1;
+            *(v2d *)(ti + j0 + 4) = c2;
+            *(v2d *)(ti + j0 + 6) = c3;
+#else
             double acc[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
             for (int l = 0; l < nl; l++) {
                 const double f = fl[l], *pr = rows[l] + j0;
@@ -485,6 +500,7 @@ static void transition_core(double *p, Py_ssize_t n, const Arr *PHI, const Arr *
             }
             for (int jj = 0; jj < 8; jj++)
                 ti[j0 + jj] = acc[jj];
+#endif
         }
         for (Py_ssize_t j = j0; j < n; j++) {
             double acc = 0.0;
@@ -1435,32 +1451,66 @@ static PyObject *py_symmetrize(PyObject *self, PyObject *arg)
  * (vectorised; Golub and Van Loan, Matrix Computations, 4th ed., alg. 4.2.2 on the
  * transpose). Returns 1 when every pivot is positive and finite, i.e. P is positive
  * definite (a NaN or Inf anywhere in the triangle reaches a later pivot), else 0. */
-static int chol_upper(double *u, Py_ssize_t n)
+static void chol_pivot_rows(double *u, Py_ssize_t n, Py_ssize_t j0, Py_ssize_t j1, int *ok)
 {
-    for (Py_ssize_t j = 0; j < n; j++) {
+    /* pivots j0..j1-1 unblocked: each scales its row and updates the rows up to j1 - 1 */
+    for (Py_ssize_t j = j0; j < j1 && *ok; j++) {
         double *uj = u + j * n;
         double d = uj[j];
-        if (!(d > 0.0 && isfinite(d)))
-            return 0;
+        if (!(d > 0.0 && isfinite(d))) {
+            *ok = 0;
+            return;
+        }
         d = sqrt(d);
         uj[j] = d;
         const double r = 1.0 / d; /* one division per pivot: divisions are slow */
         for (Py_ssize_t k = j + 1; k < n; k++)
             uj[k] *= r;
-        for (Py_ssize_t i = j + 1; i < n; i++) {
+        for (Py_ssize_t i = j + 1; i < j1; i++) {
             const double a = uj[i];
             double *ui = u + i * n;
             for (Py_ssize_t k = i; k < n; k++)
                 ui[k] -= a * uj[k];
         }
     }
-    return 1;
 }
 
-/* u := the upper triangle of P (transposed from its lower triangle when from_lower, else
- * copied row by row: the same for a symmetric P), with identity rows and columns for
- * the states j with skip[j] != 0 and P[j, j] == 0; then chol_upper. */
-static int chol_prepare_and_factor(const double *p, double *u, Py_ssize_t n, const Arr *skipa,
+static int chol_upper(double *restrict u, Py_ssize_t n)
+{
+    /* Blocked by four pivots: the rows of a block of four are factored against each other
+     * (chol_pivot_rows), then their four outer products are subtracted from each trailing
+     * row in one pass, in pivot order: the same subtractions in the same order as the
+     * unblocked algorithm (bit-identical), with a quarter of the passes over the rows. */
+    int ok = 1;
+    Py_ssize_t j = 0;
+    for (; j + 4 <= n; j += 4) {
+        chol_pivot_rows(u, n, j, j + 4, &ok);
+        if (!ok)
+            return 0;
+        const double *r0 = u + j * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+        for (Py_ssize_t i = j + 4; i < n; i++) {
+            const double a0 = r0[i], a1 = r1[i], a2 = r2[i], a3 = r3[i];
+            double *ui = u + i * n;
+            for (Py_ssize_t k = i; k < n; k++) {
+                double v = ui[k];
+                v -= a0 * r0[k];
+                v -= a1 * r1[k];
+                v -= a2 * r2[k];
+                v -= a3 * r3[k];
+                ui[k] = v;
+            }
+        }
+    }
+    chol_pivot_rows(u, n, j, n, &ok);
+    return ok;
+}
+
+/* u := the upper triangle of P (from_lower 1: transposed from its lower triangle; 0:
+ * copied row by row, the same for a symmetric P; 2: P is symmetrised in place first,
+ * P <- (P + P^T) / 2 as symmetrize(), and its upper triangle copied), with identity rows
+ * and columns for the states j with skip[j] != 0 and P[j, j] == 0; then chol_upper. The
+ * skip test reads P's diagonal, which symmetrising does not change. */
+static int chol_prepare_and_factor(double *p, double *u, Py_ssize_t n, const Arr *skipa,
                                    int from_lower)
 {
     int skip[64], any_skip = 0;
@@ -1470,10 +1520,19 @@ static int chol_prepare_and_factor(const double *p, double *u, Py_ssize_t n, con
     }
     for (Py_ssize_t i = 0; i < n; i++) {
         double *ui = u + i * n;
-        if (from_lower)
+        if (from_lower == 1)
             for (Py_ssize_t j = i; j < n; j++)
                 ui[j] = p[j * n + i];
-        else
+        else if (from_lower == 2) { /* P <- (P + P^T) / 2 on the way (symmetrize) */
+            double *pw = p;
+            ui[i] = pw[i * n + i];
+            for (Py_ssize_t j = i + 1; j < n; j++) {
+                double v = 0.5 * (pw[i * n + j] + pw[j * n + i]);
+                pw[i * n + j] = v;
+                pw[j * n + i] = v;
+                ui[j] = v;
+            }
+        } else
             memcpy(ui + i, p + i * n + i, (size_t)(n - i) * sizeof(double));
         if (any_skip)
             for (Py_ssize_t j = i; j < n; j++)
@@ -1505,7 +1564,7 @@ static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_
         return NULL;
     }
     const Py_ssize_t n = a[0].n0;
-    const double *p = a[0].p;
+    double *p = a[0].p; /* read only (from_lower = 1) */
     double *l = a[1].p;
     if (n > 64) {
         PyErr_SetString(PyExc_ValueError, "cholesky_ok: n must be <= 64");
@@ -1633,8 +1692,7 @@ static int ws_prepare(Workspace *w, int pending)
 {
     if (pending)
         ws_flush(w);
-    symmetrize_core(w->a[W_P].p, w->n);
-    return chol_prepare_and_factor(w->a[W_P].p, w->a[W_L].p, w->n, &w->a[W_SKIP], 0);
+    return chol_prepare_and_factor(w->a[W_P].p, w->a[W_L].p, w->n, &w->a[W_SKIP], 2);
 }
 
 PyDoc_STRVAR(ws_flush_doc,
