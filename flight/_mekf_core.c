@@ -1382,6 +1382,25 @@ static int kinv_from(const Arr *s, const Arr *g, double inv[9])
     return 1;
 }
 
+/* The arithmetic of imu_refresh() on its ten validated arrays, in its argument order. */
+static int imu_refresh_core(Arr *a)
+{
+    int ok = 1;
+    for (int k = 0; k < 2; k++) {
+        double inv[9];
+        ok &= kinv_from(&a[2 * k], &a[2 * k + 1], inv);
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                AT(a[4 + k], i, j) = inv[3 * i + j];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 84; j++)
+                AT(a[8 + k], i, j) = inv[3 * i] * AT(a[6 + k], 0, j)
+                                     + inv[3 * i + 1] * AT(a[6 + k], 1, j)
+                                     + inv[3 * i + 2] * AT(a[6 + k], 2, j);
+    }
+    return ok;
+}
+
 static PyObject *py_imu_refresh(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Arr a[10] = {0};
@@ -1400,19 +1419,7 @@ static PyObject *py_imu_refresh(PyObject *self, PyObject *const *args, Py_ssize_
         arr_release(a, 10);
         return NULL;
     }
-    int ok = 1;
-    for (int k = 0; k < 2; k++) {
-        double inv[9];
-        ok &= kinv_from(&a[2 * k], &a[2 * k + 1], inv);
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 3; j++)
-                AT(a[4 + k], i, j) = inv[3 * i + j];
-        for (int i = 0; i < 3; i++)
-            for (int j = 0; j < 84; j++)
-                AT(a[8 + k], i, j) = inv[3 * i] * AT(a[6 + k], 0, j)
-                                     + inv[3 * i + 1] * AT(a[6 + k], 1, j)
-                                     + inv[3 * i + 2] * AT(a[6 + k], 2, j);
-    }
+    int ok = imu_refresh_core(a);
     arr_release(a, 10);
     return PyBool_FromLong(ok);
 }
@@ -1594,7 +1601,9 @@ static PyObject *py_cholesky_ok(PyObject *self, PyObject *const *args, Py_ssize_
 enum {
     W_P, W_L, W_SKIP, W_PHIACC, W_QACC, W_T9N, W_XS, W_Q, W_DX, W_ATTCORR, W_ACC, W_LEVER,
     W_OMEGAE, W_NRW, W_Y, W_R, W_CT, W_S, W_SI, W_KT, W_HPOS, W_HVEL, W_HQUAT,
-    W_IN0, W_IN1, W_IN2, W_SG0, W_SG1, W_SG2, W_NARR
+    W_IN0, W_IN1, W_IN2, W_SG0, W_SG1, W_SG2,
+    W_SA, W_GA, W_SG, W_GG, W_KAI, W_KGI, W_SENSA, W_SENSG, W_TPLA, W_TPLG, /* imu_refresh's */
+    W_NARR
 };
 
 /* update() flags (flight/mekf.py has the same values) */
@@ -1609,6 +1618,7 @@ typedef struct {
     PyObject_HEAD
     Arr a[W_NARR];
     Py_ssize_t n, i_att, i_bq, i_bp, i_bv;
+    double omega_e; /* Earth rate (rad/s) of -R^T [omega_E x] */
 } Workspace;
 
 static void ws_dealloc(Workspace *w)
@@ -1625,7 +1635,9 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
         PyErr_SetString(PyExc_TypeError, "Workspace() takes no keyword arguments");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "O!nnnn", &PyTuple_Type, &arrays, &i_att, &i_bq, &i_bp, &i_bv))
+    double omega_e;
+    if (!PyArg_ParseTuple(args, "O!nnnnd", &PyTuple_Type, &arrays, &i_att, &i_bq, &i_bp, &i_bv,
+                          &omega_e))
         return NULL;
     if (PyTuple_GET_SIZE(arrays) != W_NARR) {
         PyErr_Format(PyExc_ValueError, "Workspace: expected %d arrays", (int)W_NARR);
@@ -1655,14 +1667,19 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
         || G(W_XS, 1, n, 1, 1, "xs") || G(W_Q, 1, 4, 1, 1, "q") || G(W_DX, 1, n, 1, 1, "dx")
         || G(W_ATTCORR, 1, 3, 1, 1, "att_corr") || G(W_ACC, 1, 3, 1, 0, "acc")
         || G(W_LEVER, 1, 3, 1, 0, "lever") || G(W_OMEGAE, 1, 3, 1, 0, "omega_e")
-        || G(W_NRW, 2, 3, 3, 0, "neg_rt_wx") || G(W_Y, 1, 3, 1, 1, "y")
+        || G(W_NRW, 2, 3, 3, 1, "neg_rt_wx") || G(W_Y, 1, 3, 1, 1, "y")
         || G(W_R, 2, 3, 3, 1, "R") || G(W_CT, 2, 3, n, 1, "ct") || G(W_S, 2, 3, 3, 1, "s")
         || G(W_SI, 2, 3, 3, 1, "s_inv") || G(W_KT, 2, 3, n, 1, "kt")
         || G(W_HPOS, 2, 3, n, 1, "h_pos") || G(W_HVEL, 2, 3, n, 1, "h_vel")
         || G(W_HQUAT, 2, 3, n, 1, "h_quat") || G(W_IN0, 1, 3, 1, 1, "innov0")
         || G(W_IN1, 1, 3, 1, 1, "innov1") || G(W_IN2, 1, 3, 1, 1, "innov2")
         || G(W_SG0, 1, 3, 1, 1, "sigma0") || G(W_SG1, 1, 3, 1, 1, "sigma1")
-        || G(W_SG2, 1, 3, 1, 1, "sigma2")) {
+        || G(W_SG2, 1, 3, 1, 1, "sigma2") || G(W_SA, 1, 3, 1, 0, "s_a")
+        || G(W_GA, 1, 6, 1, 0, "gamma_a") || G(W_SG, 1, 3, 1, 0, "s_g")
+        || G(W_GG, 1, 6, 1, 0, "gamma_g") || G(W_KAI, 2, 3, 3, 1, "k_a_inv")
+        || G(W_KGI, 2, 3, 3, 1, "k_g_inv") || G(W_SENSA, 2, 3, 84, 0, "sens_a")
+        || G(W_SENSG, 2, 3, 84, 0, "sens_g") || G(W_TPLA, 2, 3, 84, 1, "tpl_a")
+        || G(W_TPLG, 2, 3, 84, 1, "tpl_g")) {
         Py_DECREF(w);
         return NULL;
     }
@@ -1671,6 +1688,7 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
     w->i_bq = i_bq;
     w->i_bp = i_bp;
     w->i_bv = i_bv;
+    w->omega_e = omega_e;
     return (PyObject *)w;
 }
 
@@ -1783,6 +1801,14 @@ static PyObject *py_ws_update(Workspace *w, PyObject *const *args, Py_ssize_t na
             g.ib = w->i_bp;
             gps_position_core(&g);
         } else {
+            /* -R^T [omega_E x] = -omega_E [z x] R^T (the pole is the ITRF z axis; as
+             * Mekf._update_earth): rows w (R^T)_1, -w (R^T)_0, 0 */
+            const double we = w->omega_e;
+            for (int j = 0; j < 3; j++) {
+                AT(a[W_NRW], 0, j) = we * AT(g.a[2], j, 1);
+                AT(a[W_NRW], 1, j) = -we * AT(g.a[2], j, 0);
+                AT(a[W_NRW], 2, j) = 0.0;
+            }
             g.a[3] = a[W_OMEGAE];
             g.a[4] = a[W_NRW];
             g.a[5] = a[W_HVEL];
@@ -1803,7 +1829,16 @@ static PyObject *py_ws_update(Workspace *w, PyObject *const *args, Py_ssize_t na
     return PyFloat_FromDouble(nis);
 }
 
+PyDoc_STRVAR(ws_imu_refresh_doc,
+"imu_refresh() -> bool\n\nimu_refresh() on the held arrays (Mekf._refresh_imu_correction).");
+
+static PyObject *py_ws_imu_refresh(Workspace *w, PyObject *unused)
+{
+    return PyBool_FromLong(imu_refresh_core(&w->a[W_SA]));
+}
+
 static PyMethodDef ws_methods[] = {
+    {"imu_refresh", (PyCFunction)py_ws_imu_refresh, METH_NOARGS, ws_imu_refresh_doc},
     {"flush", (PyCFunction)py_ws_flush, METH_NOARGS, ws_flush_doc},
     {"prepare", (PyCFunction)py_ws_prepare, METH_O, ws_prepare_doc},
     {"update", (PyCFunction)(void (*)(void))py_ws_update, METH_FASTCALL, ws_update_doc},
@@ -1811,13 +1846,15 @@ static PyMethodDef ws_methods[] = {
 };
 
 PyDoc_STRVAR(ws_doc,
-"Workspace(arrays, i_att, i_bq, i_bp, i_bv)\n"
+"Workspace(arrays, i_att, i_bq, i_bp, i_bv, omega_earth)\n"
 "\n"
 "The buffers of one filter's arrays, held for the life of the object (Mekf builds\n"
 "it in __init__; flight/mekf.py lists the order): P, L, skip, phi_acc, q_acc, t9n,\n"
 "xs, q, dx, att_corr, acc, lever, omega_e, neg_rt_wx, y, R, ct, s, s_inv, kt,\n"
-"h_pos, h_vel, h_quat, innov[0..2], sigma[0..2]. i_bq, i_bp, i_bv < 0: block\n"
-"not estimated.");
+"h_pos, h_vel, h_quat, innov[0..2], sigma[0..2], then imu_refresh's ten arrays\n"
+"(s_a, gamma_a, s_g, gamma_g, k_a_inv, k_g_inv, sens_a, sens_g, tpl_a, tpl_g).\n"
+"i_bq, i_bp, i_bv < 0: block not estimated. omega_earth (rad/s): for the velocity\n"
+"Jacobian -R^T [omega_E x], which update(kind=1) writes into neg_rt_wx.");
 
 static PyTypeObject WorkspaceType = {
     PyVarObject_HEAD_INIT(NULL, 0)

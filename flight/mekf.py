@@ -457,6 +457,8 @@ class Mekf:
         self._omega_e_x = np.zeros((3, 3))
         self.eo = frames.EarthOrientation()
         self._earth_t = math.nan
+        self._nrw_t = math.nan  # _earth_t of _neg_rt_wx
+        self._fast = False  # set below, with the compiled workspace
         self._earth_slow = -1  # EarthOrientation.n_slow_updates at the last pole refresh
 
         # ---- read-only views for the accessors
@@ -482,9 +484,11 @@ class Mekf:
                  self.lever_arm_body_m, self._omega_e, self._neg_rt_wx, self._y[2],
                  self._r_meas[2], self._ct[2], self._s[2], self._s_inv[2], self._kt[2],
                  *self._h_kind, *(self.stats[k].innovation for k in range(3)),
-                 *(self.stats[k].sigma for k in range(3))),
+                 *(self.stats[k].sigma for k in range(3)),
+                 self.s_a, self.gamma_a, self.s_g, self.gamma_g, self._k_a_inv, self._k_g_inv,
+                 self._sens_tpl_k[0], self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1]),
                 idx["att"].start, idx["b_q"].start if "b_q" in idx else -1, self._i_bp,
-                self._i_bv)
+                self._i_bv, OMEGA_EARTH_RAD_S)
         self._fast = (self._ws is not None and type(self)._fuse is Mekf._fuse
                       and type(self)._apply_correction is Mekf._apply_correction)
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
@@ -537,7 +541,15 @@ class Mekf:
             self._omega_e[1] = w * self._pole[1]
             self._omega_e[2] = w * self._pole[2]
             quat.skew(self._omega_e, out=self._omega_e_x)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = eo.ecef_to_gcrf.tolist()
+        if self._fast:  # Workspace.update forms it from R itself (see _fill_neg_rt_wx)
+            self._nrw_t = math.nan
+        else:
+            self._fill_neg_rt_wx()
+
+    def _fill_neg_rt_wx(self) -> None:
+        """``-R^T [omega_E x]`` of the current Earth orientation into ``_neg_rt_wx``."""
+        self._nrw_t = self._earth_t
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.eo.ecef_to_gcrf.tolist()
         w = OMEGA_EARTH_RAD_S
         n = self._neg_rt_wx_flat  # rows: w (R^T)_1, -w (R^T)_0, 0
         n[0], n[1], n[2] = w * r01, w * r11, w * r21
@@ -583,6 +595,10 @@ class Mekf:
         (``K^-1 [I, diag x, J(x)]`` over ``[f, w, 1]``, one product per sensor).
         """
         self._imu_dirty = False
+        if self._ws is not None:  # the same on the held arrays (_kinv_t: numpy backend only)
+            if not self._ws.imu_refresh():
+                self._declare_divergence()
+            return
         if self._core is not None:
             ok = self._core.imu_refresh(self.s_a, self.gamma_a, self.s_g, self.gamma_g,
                                         self._k_a_inv, self._k_g_inv, self._sens_tpl_k[0],
@@ -1315,12 +1331,14 @@ class Mekf:
         """
         x0, x1, x2 = _floats3(r_ecef_m)
         sig = self.r_pos_var if sigma_m is None else sigma_m * sigma_m
-        if not self._precheck(Meas.POSITION, t_s, math.isfinite(x0 + x1 + x2 + sig) and sig > 0):
-            return False
-        if self._fast and not self._st & _REINIT:  # everything in one compiled call
+        if (self._fast and not self._st & (_NOT_INIT | _REINIT)  # _precheck passes, in one call
+                and math.isfinite(x0 + x1 + x2 + sig + t_s) and sig > 0
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
             if t_s != self._earth_t:
                 self._update_earth(t_s)
             return self._update3(0, t_s, sig, x0, x1, x2, 0.0, self.eo.ecef_to_gcrf)
+        if not self._precheck(Meas.POSITION, t_s, math.isfinite(x0 + x1 + x2 + sig) and sig > 0):
+            return False
         if self._acc_pending:
             self._flush()
         self._update_earth(t_s)
@@ -1376,12 +1394,14 @@ class Mekf:
         """
         z0, z1, z2 = _floats3(v_ecef_m_s)
         sig = self.r_vel_var if sigma_m_s is None else sigma_m_s * sigma_m_s
-        if not self._precheck(Meas.VELOCITY, t_s, math.isfinite(z0 + z1 + z2 + sig) and sig > 0):
-            return False
-        if self._fast and not (horizontal_only or self._st & _REINIT):  # in one compiled call
+        if (self._fast and not (horizontal_only or self._st & (_NOT_INIT | _REINIT))
+                and math.isfinite(z0 + z1 + z2 + sig + t_s) and sig > 0  # _precheck passes
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
             if t_s != self._earth_t:
                 self._update_earth(t_s)
             return self._update3(1, t_s, sig, z0, z1, z2, 0.0, self.eo.ecef_to_gcrf)
+        if not self._precheck(Meas.VELOCITY, t_s, math.isfinite(z0 + z1 + z2 + sig) and sig > 0):
+            return False
         if self._acc_pending:
             self._flush()
         self._update_earth(t_s)
@@ -1389,6 +1409,8 @@ class Mekf:
             return True
         h3 = self._h_kind[Meas.VELOCITY]
         y3 = self._y[2]
+        if self._nrw_t != self._earth_t:
+            self._fill_neg_rt_wx()
         if self._core is not None:  # prediction, innovation, H and R in one call
             self._core.gps_velocity_model(
                 self._xs, self._acc_eci, self.t_s - t_s, self.eo.ecef_to_gcrf, self._omega_e,
