@@ -220,6 +220,62 @@ static void gravity_accel(const double *gc, int degree, const double r[3], const
 
 /* ------------------------------------------------------------------ strapdown */
 
+/* The arithmetic of strapdown() on its ten validated arrays (xs, q, u7, omega_prev,
+ * g_eci, a_t, dfac, acc, pole, grav). */
+enum { SD_XS, SD_Q, SD_U7, SD_WP, SD_G, SD_ATR, SD_DF, SD_ACC, SD_POLE, SD_GRAV };
+static void strapdown_core(Arr *a, double h, int have_prev, int degree)
+{
+    double f[3], om[3], th[3], qm[4], A[9];
+    for (int i = 0; i < 3; i++) {
+        f[i] = AV(a[SD_U7], i);
+        om[i] = AV(a[SD_U7], 3 + i);
+    }
+    for (int i = 0; i < 3; i++)
+        th[i] = have_prev ? 0.5 * (om[i] + AV(a[SD_WP], i)) * h : om[i] * h;
+    for (int i = 0; i < 4; i++)
+        qm[i] = AV(a[SD_Q], i);
+    dcm(qm, A); /* A(q-) */
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(a[SD_ATR], i, j) = A[3 * j + i];
+    /* specific force at mid-step, inertial */
+    double t0 = 0.5 * th[0], t1 = 0.5 * th[1], t2 = 0.5 * th[2];
+    double fm0 = f[0] + (t1 * f[2] - t2 * f[1]);
+    double fm1 = f[1] + (t2 * f[0] - t0 * f[2]);
+    double fm2 = f[2] + (t0 * f[1] - t1 * f[0]);
+    double fi0 = A[0] * fm0 + A[3] * fm1 + A[6] * fm2;
+    double fi1 = A[1] * fm0 + A[4] * fm1 + A[7] * fm2;
+    double fi2 = A[2] * fm0 + A[5] * fm1 + A[8] * fm2;
+    /* attitude */
+    double dq[4], qp[4], adq[9];
+    rotvec_quat(th[0], th[1], th[2], dq);
+    quat_mul_unit(dq, qm, qp);
+    for (int i = 0; i < 4; i++)
+        AV(a[SD_Q], i) = qp[i];
+    dcm(dq, adq);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT(a[SD_DF], 6 + i, j) = adq[3 * i + j];
+    /* translation, gravity at r- */
+    double rm[3] = {AV(a[SD_XS], 0), AV(a[SD_XS], 1), AV(a[SD_XS], 2)}, pole[3], gc[10], g[3];
+    for (int i = 0; i < 3; i++)
+        pole[i] = AV(a[SD_POLE], i);
+    for (int i = 0; i < 10; i++)
+        gc[i] = AV(a[SD_GRAV], i);
+    gravity_accel(gc, degree, rm, pole, g);
+    for (int i = 0; i < 3; i++)
+        AV(a[SD_G], i) = g[i];
+    double acc[3] = {fi0 + g[0], fi1 + g[1], fi2 + g[2]};
+    double hh = 0.5 * h * h;
+    for (int i = 0; i < 3; i++) {
+        double r = AV(a[SD_XS], i), v = AV(a[SD_XS], 3 + i);
+        AV(a[SD_XS], i) = r + v * h + acc[i] * hh;
+        AV(a[SD_XS], 3 + i) = v + acc[i] * h;
+        AV(a[SD_ACC], i) = acc[i];
+        AV(a[SD_WP], i) = om[i]; /* the rate of this sample, for the next trapezoid */
+    }
+}
+
 PyDoc_STRVAR(strapdown_doc,
 "strapdown(xs, q, u7, omega_prev, g_eci, a_t, dfac, acc, h, have_prev, pole, grav, degree)\n"
 "\n"
@@ -263,57 +319,24 @@ static PyObject *py_strapdown(PyObject *self, PyObject *const *args, Py_ssize_t 
         arr_release(a, 10);
         return NULL;
     }
-    double f[3], om[3], th[3], qm[4], A[9];
-    for (int i = 0; i < 3; i++) {
-        f[i] = AV(a[U7], i);
-        om[i] = AV(a[U7], 3 + i);
-    }
-    for (int i = 0; i < 3; i++)
-        th[i] = have_prev ? 0.5 * (om[i] + AV(a[WP], i)) * h : om[i] * h;
-    for (int i = 0; i < 4; i++)
-        qm[i] = AV(a[Q], i);
-    dcm(qm, A); /* A(q-) */
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            AT(a[ATR], i, j) = A[3 * j + i];
-    /* specific force at mid-step, inertial */
-    double t0 = 0.5 * th[0], t1 = 0.5 * th[1], t2 = 0.5 * th[2];
-    double fm0 = f[0] + (t1 * f[2] - t2 * f[1]);
-    double fm1 = f[1] + (t2 * f[0] - t0 * f[2]);
-    double fm2 = f[2] + (t0 * f[1] - t1 * f[0]);
-    double fi0 = A[0] * fm0 + A[3] * fm1 + A[6] * fm2;
-    double fi1 = A[1] * fm0 + A[4] * fm1 + A[7] * fm2;
-    double fi2 = A[2] * fm0 + A[5] * fm1 + A[8] * fm2;
-    /* attitude */
-    double dq[4], qp[4], adq[9];
-    rotvec_quat(th[0], th[1], th[2], dq);
-    quat_mul_unit(dq, qm, qp);
-    for (int i = 0; i < 4; i++)
-        AV(a[Q], i) = qp[i];
-    dcm(dq, adq);
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            AT(a[DF], 6 + i, j) = adq[3 * i + j];
-    /* translation, gravity at r- */
-    double rm[3] = {AV(a[XS], 0), AV(a[XS], 1), AV(a[XS], 2)}, pole[3], gc[10], g[3];
-    for (int i = 0; i < 3; i++)
-        pole[i] = AV(a[POLE], i);
-    for (int i = 0; i < 10; i++)
-        gc[i] = AV(a[GRAV], i);
-    gravity_accel(gc, (int)degree, rm, pole, g);
-    for (int i = 0; i < 3; i++)
-        AV(a[G], i) = g[i];
-    double acc[3] = {fi0 + g[0], fi1 + g[1], fi2 + g[2]};
-    double hh = 0.5 * h * h;
-    for (int i = 0; i < 3; i++) {
-        double r = AV(a[XS], i), v = AV(a[XS], 3 + i);
-        AV(a[XS], i) = r + v * h + acc[i] * hh;
-        AV(a[XS], 3 + i) = v + acc[i] * h;
-        AV(a[ACC], i) = acc[i];
-        AV(a[WP], i) = om[i]; /* the rate of this sample, for the next trapezoid */
-    }
+    strapdown_core(a, h, have_prev, (int)degree);
     arr_release(a, 10);
     Py_RETURN_NONE;
+}
+
+/* The arithmetic of imu_sample() on its five validated arrays; y = [w, f]. */
+static void imu_sample_core(Arr *a, const double y[6])
+{
+    double df[3], dw[3];
+    for (int i = 0; i < 3; i++) {
+        dw[i] = y[i] - AV(a[4], i);
+        df[i] = y[3 + i] - AV(a[3], i);
+    }
+    for (int i = 0; i < 3; i++) {
+        AV(a[0], i) = AT(a[1], i, 0) * df[0] + AT(a[1], i, 1) * df[1] + AT(a[1], i, 2) * df[2];
+        AV(a[0], 3 + i) = AT(a[2], i, 0) * dw[0] + AT(a[2], i, 1) * dw[1]
+                          + AT(a[2], i, 2) * dw[2];
+    }
 }
 
 PyDoc_STRVAR(imu_sample_doc,
@@ -340,21 +363,45 @@ static PyObject *py_imu_sample(PyObject *self, PyObject *const *args, Py_ssize_t
         arr_release(a, 5);
         return NULL;
     }
-    double df[3], dw[3];
-    for (int i = 0; i < 3; i++) {
-        dw[i] = y[i] - AV(a[4], i);
-        df[i] = y[3 + i] - AV(a[3], i);
-    }
-    for (int i = 0; i < 3; i++) {
-        AV(a[0], i) = AT(a[1], i, 0) * df[0] + AT(a[1], i, 1) * df[1] + AT(a[1], i, 2) * df[2];
-        AV(a[0], 3 + i) = AT(a[2], i, 0) * dw[0] + AT(a[2], i, 1) * dw[1]
-                          + AT(a[2], i, 2) * dw[2];
-    }
+    imu_sample_core(a, y);
     arr_release(a, 5);
     Py_RETURN_NONE;
 }
 
 /* ------------------------------------------------------------------ transition factor */
+
+/* The arithmetic of build_phi() on its six validated arrays (tpl, u7, tpl_out
+ * contiguous, a_t, dfac, phi_out). */
+enum { BP_TPL, BP_U7, BP_TO, BP_ATR, BP_DF, BP_PO };
+static void build_phi_core(Arr *a)
+{
+    double u[7];
+    for (int k = 0; k < 7; k++)
+        u[k] = AV(a[BP_U7], k);
+    for (Py_ssize_t i = 0; i < 378; i++) {
+        double s = 0.0;
+        for (int k = 0; k < 7; k++)
+            s += AT(a[BP_TPL], i, k) * u[k];
+        AV(a[BP_TO], i) = s;
+    }
+    const double *rr = a[BP_TO].p; /* contiguous (checked by the callers) */
+    for (int rb = 0; rb < 2; rb++)
+        for (int i = 0; i < 3; i++)
+            for (int c = 0; c < 9; c++) {
+                double s = 0.0;
+                for (int k = 0; k < 3; k++)
+                    s += AT(a[BP_ATR], i, k) * rr[27 * rb + 9 * k + c];
+                AT(a[BP_DF], 3 * rb + i, c) = s;
+            }
+    const double *x = rr + 54; /* 9 x 36, row-major */
+    for (int i = 0; i < 9; i++)
+        for (int j = 0; j < 36; j++) {
+            double s = 0.0;
+            for (int k = 0; k < 9; k++)
+                s += AT(a[BP_DF], i, k) * x[36 * k + j];
+            AT(a[BP_PO], i, j) = s;
+        }
+}
 
 PyDoc_STRVAR(build_phi_doc,
 "build_phi(tpl, u7, tpl_out, a_t, dfac, phi_out)\n"
@@ -379,39 +426,25 @@ static PyObject *py_build_phi(PyObject *self, PyObject *const *args, Py_ssize_t 
         arr_release(a, 6);
         return NULL;
     }
-    double u[7];
-    for (int k = 0; k < 7; k++)
-        u[k] = AV(a[U7], k);
-    for (Py_ssize_t i = 0; i < 378; i++) {
-        double s = 0.0;
-        for (int k = 0; k < 7; k++)
-            s += AT(a[TPL], i, k) * u[k];
-        AV(a[TO], i) = s;
-    }
-    const double *rr = a[TO].p; /* contiguous checked below via stride */
     if (a[TO].s0 != 1) {
         PyErr_SetString(PyExc_ValueError, "tpl_out: expected a contiguous vector");
         arr_release(a, 6);
         return NULL;
     }
-    for (int rb = 0; rb < 2; rb++)
-        for (int i = 0; i < 3; i++)
-            for (int c = 0; c < 9; c++) {
-                double s = 0.0;
-                for (int k = 0; k < 3; k++)
-                    s += AT(a[ATR], i, k) * rr[27 * rb + 9 * k + c];
-                AT(a[DF], 3 * rb + i, c) = s;
-            }
-    const double *x = rr + 54; /* 9 x 36, row-major */
-    for (int i = 0; i < 9; i++)
-        for (int j = 0; j < 36; j++) {
-            double s = 0.0;
-            for (int k = 0; k < 9; k++)
-                s += AT(a[DF], i, k) * x[36 * k + j];
-            AT(a[PO], i, j) = s;
-        }
+    build_phi_core(a);
     arr_release(a, 6);
     Py_RETURN_NONE;
+}
+
+/* The arithmetic of attitude_block() on validated arrays. */
+static void attitude_block_core(Arr *df, const Arr *w, double h)
+{
+    double dq[4], adq[9];
+    rotvec_quat(AV((*w), 0) * h, AV((*w), 1) * h, AV((*w), 2) * h, dq);
+    dcm(dq, adq);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            AT((*df), 6 + i, j) = adq[3 * i + j];
 }
 
 PyDoc_STRVAR(attitude_block_doc,
@@ -434,12 +467,7 @@ static PyObject *py_attitude_block(PyObject *self, PyObject *const *args, Py_ssi
         arr_release(a, 2);
         return NULL;
     }
-    double dq[4], adq[9];
-    rotvec_quat(AV(a[1], 0) * h, AV(a[1], 1) * h, AV(a[1], 2) * h, dq);
-    dcm(dq, adq);
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            AT(a[0], 6 + i, j) = adq[3 * i + j];
+    attitude_block_core(&a[0], &a[1], h);
     arr_release(a, 2);
     Py_RETURN_NONE;
 }
@@ -562,6 +590,49 @@ static PyObject *py_transition(PyObject *self, PyObject *const *args, Py_ssize_t
     Py_RETURN_NONE;
 }
 
+/* The arithmetic of accumulate() on validated arrays (n = columns, 9..64). */
+static void accumulate_core(const Arr *PHIa, Arr *ACCa, Arr *QAa, const Arr *QDa, Py_ssize_t n)
+{
+    double dd[9][9], acc[9][64], q[9][9], t[9][9];
+    for (int i = 0; i < 9; i++)
+        for (int k = 0; k < 9; k++) {
+            dd[i][k] = AT((*PHIa), i, k);
+            q[i][k] = AT((*QAa), i, k);
+        }
+    for (int k = 0; k < 9; k++)
+        for (Py_ssize_t j = 0; j < n; j++)
+            acc[k][j] = AT((*ACCa), k, j);
+    for (int i = 0; i < 9; i++) {
+        double row[64];
+        for (Py_ssize_t j = 0; j < n; j++)
+            row[j] = j < 9 ? 0.0 : AT((*PHIa), i, j);
+        for (int k = 0; k < 9; k++) {
+            double f = dd[i][k];
+            if (f == 0.0)
+                continue;
+            for (Py_ssize_t j = 0; j < n; j++)
+                row[j] += f * acc[k][j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            AT((*ACCa), i, j) = row[j];
+    }
+    for (int i = 0; i < 9; i++) /* t = Phi_dd q */
+        for (int j = 0; j < 9; j++) {
+            double v = 0.0;
+            for (int k = 0; k < 9; k++)
+                v += dd[i][k] * q[k][j];
+            t[i][j] = v;
+        }
+    for (int i = 0; i < 9; i++) /* q_acc = t Phi_dd^T + qd */
+        for (int j = i; j < 9; j++) {
+            double v = 0.5 * (AT((*QDa), i, j) + AT((*QDa), j, i));
+            for (int k = 0; k < 9; k++)
+                v += t[i][k] * dd[j][k];
+            AT((*QAa), i, j) = v;
+            AT((*QAa), j, i) = v;
+        }
+}
+
 PyDoc_STRVAR(accumulate_doc,
 "accumulate(phi_top, phi_acc, q_acc, qd)\n"
 "\n"
@@ -589,44 +660,7 @@ static PyObject *py_accumulate(PyObject *self, PyObject *const *args, Py_ssize_t
         arr_release(a, 4);
         return NULL;
     }
-    double dd[9][9], acc[9][64], q[9][9], t[9][9];
-    for (int i = 0; i < 9; i++)
-        for (int k = 0; k < 9; k++) {
-            dd[i][k] = AT(a[PHI], i, k);
-            q[i][k] = AT(a[QA], i, k);
-        }
-    for (int k = 0; k < 9; k++)
-        for (Py_ssize_t j = 0; j < n; j++)
-            acc[k][j] = AT(a[ACC], k, j);
-    for (int i = 0; i < 9; i++) {
-        double row[64];
-        for (Py_ssize_t j = 0; j < n; j++)
-            row[j] = j < 9 ? 0.0 : AT(a[PHI], i, j);
-        for (int k = 0; k < 9; k++) {
-            double f = dd[i][k];
-            if (f == 0.0)
-                continue;
-            for (Py_ssize_t j = 0; j < n; j++)
-                row[j] += f * acc[k][j];
-        }
-        for (Py_ssize_t j = 0; j < n; j++)
-            AT(a[ACC], i, j) = row[j];
-    }
-    for (int i = 0; i < 9; i++) /* t = Phi_dd q */
-        for (int j = 0; j < 9; j++) {
-            double v = 0.0;
-            for (int k = 0; k < 9; k++)
-                v += dd[i][k] * q[k][j];
-            t[i][j] = v;
-        }
-    for (int i = 0; i < 9; i++) /* q_acc = t Phi_dd^T + qd */
-        for (int j = i; j < 9; j++) {
-            double v = 0.5 * (AT(a[QD], i, j) + AT(a[QD], j, i));
-            for (int k = 0; k < 9; k++)
-                v += t[i][k] * dd[j][k];
-            AT(a[QA], i, j) = v;
-            AT(a[QA], j, i) = v;
-        }
+    accumulate_core(&a[PHI], &a[ACC], &a[QA], &a[QD], n);
     arr_release(a, 4);
     Py_RETURN_NONE;
 }
@@ -1603,6 +1637,8 @@ enum {
     W_OMEGAE, W_NRW, W_Y, W_R, W_CT, W_S, W_SI, W_KT, W_HPOS, W_HVEL, W_HQUAT,
     W_IN0, W_IN1, W_IN2, W_SG0, W_SG1, W_SG2,
     W_SA, W_GA, W_SG, W_GG, W_KAI, W_KGI, W_SENSA, W_SENSG, W_TPLA, W_TPLG, /* imu_refresh's */
+    W_U7, W_WPREV, W_GECI, W_AT, W_DFAC, W_POLE, W_GRAV, W_TPL, W_UPHI, W_TPLOUT, W_PHIOUT,
+    W_OMLIN, W_PHITOP, W_QD, W_BA, W_BG, /* the strapdown and transition step's */
     W_NARR
 };
 
@@ -1679,7 +1715,15 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
         || G(W_GG, 1, 6, 1, 0, "gamma_g") || G(W_KAI, 2, 3, 3, 1, "k_a_inv")
         || G(W_KGI, 2, 3, 3, 1, "k_g_inv") || G(W_SENSA, 2, 3, 84, 0, "sens_a")
         || G(W_SENSG, 2, 3, 84, 0, "sens_g") || G(W_TPLA, 2, 3, 84, 1, "tpl_a")
-        || G(W_TPLG, 2, 3, 84, 1, "tpl_g")) {
+        || G(W_TPLG, 2, 3, 84, 1, "tpl_g") || G(W_U7, 1, 7, 1, 1, "u7")
+        || G(W_WPREV, 1, 3, 1, 1, "omega_prev") || G(W_GECI, 1, 3, 1, 1, "g_eci")
+        || G(W_AT, 2, 3, 3, 1, "a_t") || G(W_DFAC, 2, 9, 9, 1, "dfac")
+        || G(W_POLE, 1, 3, 1, 0, "pole") || G(W_GRAV, 1, 10, 1, 0, "grav")
+        || G(W_TPL, 2, 378, 7, 0, "tpl") || G(W_UPHI, 1, 7, 1, 0, "u_phi")
+        || G(W_TPLOUT, 1, 378, 1, 1, "tpl_out") || G(W_PHIOUT, 2, 9, 36, 1, "phi_out")
+        || G(W_OMLIN, 1, 3, 1, 0, "omega_lin") || G(W_PHITOP, 2, 9, n, 1, "phi_top")
+        || G(W_QD, 2, 9, 9, 0, "qd") || G(W_BA, 1, 3, 1, 0, "b_a")
+        || G(W_BG, 1, 3, 1, 0, "b_g")) {
         Py_DECREF(w);
         return NULL;
     }
@@ -1687,6 +1731,11 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
     w->i_att = i_att;
     w->i_bq = i_bq;
     w->i_bp = i_bp;
+    if (a[W_TPLOUT].s0 != 1) {
+        PyErr_SetString(PyExc_ValueError, "Workspace: tpl_out must be contiguous");
+        Py_DECREF(w);
+        return NULL;
+    }
     w->i_bv = i_bv;
     w->omega_e = omega_e;
     return (PyObject *)w;
@@ -1837,7 +1886,71 @@ static PyObject *py_ws_imu_refresh(Workspace *w, PyObject *unused)
     return PyBool_FromLong(imu_refresh_core(&w->a[W_SA]));
 }
 
+PyDoc_STRVAR(ws_imu_sample_doc,
+"imu_sample(w0, w1, w2, f0, f1, f2)\n\nimu_sample() on the held u7, k_a_inv, k_g_inv, b_a, b_g.");
+
+static PyObject *py_ws_imu_sample(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 6, "imu_sample") < 0)
+        return NULL;
+    double y[6];
+    for (int i = 0; i < 6; i++)
+        y[i] = PyFloat_AsDouble(args[i]);
+    if (PyErr_Occurred())
+        return NULL;
+    Arr *a = w->a, s[5] = {a[W_U7], a[W_KAI], a[W_KGI], a[W_BA], a[W_BG]};
+    imu_sample_core(s, y);
+    Py_RETURN_NONE;
+}
+
+/* step() flags (flight/mekf.py has the same values) */
+#define WS_COV 1  /* not re-initialising: transition factor and covariance */
+#define WS_ACC 2  /* accumulated mode: accumulate instead of transition */
+#define WS_RATE 4 /* the attitude block of D at omega_lin (rate_linearisation_tau_s > 0) */
+
+PyDoc_STRVAR(ws_step_doc,
+"step(h, h_phi, have_prev, degree, flags)\n"
+"\n"
+"One IMU step of Mekf._step in one call, on the held arrays: strapdown(h, have_prev,\n"
+"degree); then, when flags & 1, attitude_block(dfac, omega_lin, h_phi) when flags & 4,\n"
+"build_phi(tpl, u_phi, tpl_out, a_t, dfac, phi_out) and accumulate (flags & 2) or\n"
+"transition. For the full layout with the step length h_phi and the gravity block\n"
+"already in Phi (the caller checks).");
+
+static PyObject *py_ws_step(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "step") < 0)
+        return NULL;
+    double h = PyFloat_AsDouble(args[0]), h_phi = PyFloat_AsDouble(args[1]);
+    int have_prev = PyObject_IsTrue(args[2]);
+    long degree = PyLong_AsLong(args[3]), flags = PyLong_AsLong(args[4]);
+    if (PyErr_Occurred() || have_prev < 0)
+        return NULL;
+    if (degree < 0 || degree > 6) {
+        PyErr_SetString(PyExc_ValueError, "step: degree must be 0..6");
+        return NULL;
+    }
+    Arr *a = w->a;
+    Arr sd[10] = {a[W_XS], a[W_Q], a[W_U7], a[W_WPREV], a[W_GECI], a[W_AT], a[W_DFAC],
+                  a[W_ACC], a[W_POLE], a[W_GRAV]};
+    strapdown_core(sd, h, have_prev, (int)degree);
+    if (!(flags & WS_COV))
+        Py_RETURN_NONE;
+    if (flags & WS_RATE)
+        attitude_block_core(&a[W_DFAC], &a[W_OMLIN], h_phi);
+    Arr bp[6] = {a[W_TPL], a[W_UPHI], a[W_TPLOUT], a[W_AT], a[W_DFAC], a[W_PHIOUT]};
+    build_phi_core(bp);
+    if (flags & WS_ACC)
+        accumulate_core(&a[W_PHITOP], &a[W_PHIACC], &a[W_QACC], &a[W_QD], w->n);
+    else
+        transition_core(a[W_P].p, w->n, &a[W_PHITOP], &a[W_QD], &a[W_T9N]);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef ws_methods[] = {
+    {"imu_sample", (PyCFunction)(void (*)(void))py_ws_imu_sample, METH_FASTCALL,
+     ws_imu_sample_doc},
+    {"step", (PyCFunction)(void (*)(void))py_ws_step, METH_FASTCALL, ws_step_doc},
     {"imu_refresh", (PyCFunction)py_ws_imu_refresh, METH_NOARGS, ws_imu_refresh_doc},
     {"flush", (PyCFunction)py_ws_flush, METH_NOARGS, ws_flush_doc},
     {"prepare", (PyCFunction)py_ws_prepare, METH_O, ws_prepare_doc},
@@ -1852,7 +1965,9 @@ PyDoc_STRVAR(ws_doc,
 "it in __init__; flight/mekf.py lists the order): P, L, skip, phi_acc, q_acc, t9n,\n"
 "xs, q, dx, att_corr, acc, lever, omega_e, neg_rt_wx, y, R, ct, s, s_inv, kt,\n"
 "h_pos, h_vel, h_quat, innov[0..2], sigma[0..2], then imu_refresh's ten arrays\n"
-"(s_a, gamma_a, s_g, gamma_g, k_a_inv, k_g_inv, sens_a, sens_g, tpl_a, tpl_g).\n"
+"(s_a, gamma_a, s_g, gamma_g, k_a_inv, k_g_inv, sens_a, sens_g, tpl_a, tpl_g),\n"
+"then the step's (u7, omega_prev, g_eci, a_t, dfac, pole, grav, tpl, u_phi, tpl_out,\n"
+"phi_out, omega_lin, phi_top, qd, b_a, b_g).\n"
 "i_bq, i_bp, i_bv < 0: block not estimated. omega_earth (rad/s): for the velocity\n"
 "Jacobian -R^T [omega_E x], which update(kind=1) writes into neg_rt_wx.");
 

@@ -168,6 +168,10 @@ _WF_JACOBIAN = 8  # covariance reset Jacobian of the attitude reset
 _WF_ATTCORR = 16  # add the attitude correction to the rate estimate's _att_corr
 _WF_LEVER = 32  # GPS position: non-zero lever arm
 _NEG_INF = -math.inf
+# flags of flight._mekf_core.Workspace.step
+_WS_COV = 1  # not re-initialising: transition factor and covariance
+_WS_ACC = 2  # accumulated covariance mode
+_WS_RATE = 4  # attitude block of D at the estimated rate
 
 
 def _status_word(v: int) -> MekfStatus:
@@ -486,11 +490,22 @@ class Mekf:
                  *self._h_kind, *(self.stats[k].innovation for k in range(3)),
                  *(self.stats[k].sigma for k in range(3)),
                  self.s_a, self.gamma_a, self.s_g, self.gamma_g, self._k_a_inv, self._k_g_inv,
-                 self._sens_tpl_k[0], self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1]),
+                 self._sens_tpl_k[0], self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1],
+                 self._u7, self._omega_prev, self._g_eci, self._a_t, self._dfac, self._pole,
+                 _GRAVITY_CONSTANTS, self._tpl, self._u_phi, self._tpl_out, self._phi_out,
+                 self._omega_lin, self.phi_top, self._qd, self.b_a, self.b_g),
                 idx["att"].start, idx["b_q"].start if "b_q" in idx else -1, self._i_bp,
                 self._i_bv, OMEGA_EARTH_RAD_S)
         self._fast = (self._ws is not None and type(self)._fuse is Mekf._fuse
                       and type(self)._apply_correction is Mekf._apply_correction)
+        # one call per IMU step (Mekf._step) for the full layout, unless a subclass
+        # intercepts the transition (hil.budget.RecordingMekf records it)
+        self._fast_step = (self._ws is not None and self._dense_runs is None
+                           and type(self)._build_phi is Mekf._build_phi
+                           and type(self)._propagate_covariance is Mekf._propagate_covariance
+                           and type(self)._apply_transition is Mekf._apply_transition)
+        self._step_flags = (_WS_COV | (_WS_ACC if self.accumulate else 0)
+                            | (_WS_RATE if self.rate_tau_s > 0.0 else 0))
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
                           | (_WF_ATTCORR if self.rate_tau_s > 0.0 else 0)
                           | (_WF_LEVER if self._has_lever_arm else 0))
@@ -661,7 +676,9 @@ class Mekf:
             self._refresh_imu_correction()
         # corrected sample x_hat = K^-1 (y - b) (flight.imu_model)
         om = fh = None
-        if self._core is not None:
+        if self._ws is not None:  # the same on the held arrays
+            self._ws.imu_sample(w0, w1, w2, f0, f1, f2)
+        elif self._core is not None:
             self._core.imu_sample(self._u7, self._k_a_inv, self._k_g_inv, self.b_a, self.b_g,
                                   w0, w1, w2, f0, f1, f2)
         else:  # in floats
@@ -811,6 +828,20 @@ class Mekf:
         ``om``, ``fh``: the corrected rate and specific force as float triples
         (default: read from the work arrays).
         """
+        if self._fast_step:
+            hp = h  # Phi's step length, as _build_phi takes it
+            if abs(h - self.dt_nominal_s) <= 1e-9 * self.dt_nominal_s:
+                hp = self.dt_nominal_s
+            if hp == self._phi_h and self.t_s - self._ggrad_t < _GRAVITY_GRADIENT_INTERVAL_S:
+                # strapdown, Phi and its covariance step in one call (the step length and
+                # the 1 Hz gravity block are already in Phi: else the path below)
+                if self._st & _REINIT:
+                    self._ws.step(h, hp, self._have_prev, self.gravity_degree, 0)
+                    return
+                self._ws.step(h, hp, self._have_prev, self.gravity_degree, self._step_flags)
+                if self.accumulate:
+                    self._acc_pending = True
+                return
         if self._core is not None:  # strapdown with gravity at r- in one call
             self._core.strapdown(self._xs, self.q, self._u7, self._omega_prev, self._g_eci,
                                  self._a_t, self._dfac, self._acc_eci, h, self._have_prev,
