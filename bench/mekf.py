@@ -6,7 +6,8 @@ GPS velocity + quaternion update set), for both covariance modes; the same
 dimensions (42 states, 9 measurement rows) through filterpy's
 ``ExtendedKalmanFilter.predict`` / ``update`` in the same run as the baseline;
 bytes allocated per cycle (tracemalloc, steady state); a breakdown of the
-per-cycle pieces (median over repeats of 1000 calls each, see docs/mekf.md);
+per-cycle pieces (median over repeats of 1000 calls each, see docs/mekf.md) and a
+split of the cycle itself on its own sequence (``cycle_split_us``);
 and the 1-minute load average at start and end (the machine is shared: read
 the halfsat figures against the filterpy baseline of the same run).
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -207,6 +209,7 @@ def breakdown(repeats: int) -> dict:
         "earth_orientation": earth,
         "symmetrize_P": m._symmetrize_covariance,
         "cholesky_P": m._cholesky_ok,
+        "symmetrize_and_cholesky_P_one_call": (lambda: m._ws.prepare(False)) if m._ws else None,
         "update_gps_position_after_first": lambda: m.update_gps_position(m.t_s, zp, 1e3),
         "update_gps_velocity_after_first": lambda: m.update_gps_velocity(m.t_s, zv, 1e3),
         "update_quaternion_after_first": lambda: m.update_quaternion(m.t_s, qm, "inertial",
@@ -214,7 +217,55 @@ def breakdown(repeats: int) -> dict:
         "fuse_3_rows": lambda: m._fuse(Meas.POSITION, 3, m.t_s),
         "apply_correction": m._apply_correction,
     }
-    return {k: round(_median_us(f, 1000, repeats), 2) for k, f in pieces.items()}
+    return {k: round(_median_us(f, 1000, repeats), 2) for k, f in pieces.items() if f is not None}
+
+
+def cycle_split(mode: str, cycles: int, repeats: int) -> dict:
+    """Where one cycle's time goes, on the bench's own sequence (compiled backend; us).
+
+    Each step runs the cycle with its per-step fixed costs taken out of the first
+    update and timed on their own, in the order the first update would run them:
+    the Earth orientation of the new GPS epoch and the first-gain preparation of P
+    (accumulated mode: the pending transition; then symmetrise + Cholesky proof).
+    Minimum over repeats of the mean per step (the least preempted repeat).
+    """
+    pc = time.perf_counter_ns
+    _, _, _, seq = _scenario(cycles)
+    base = Mekf({"filter": {"covariance_mode": mode}})
+    if base._ws is None:
+        return {}
+    run(base, Truth(base, np.random.default_rng(1), noise=True), duration_s=2.0, imu_hz=100.0)
+    import copy
+
+    keys = ("propagate", "earth_orientation", "flush_symmetrize_cholesky", "gps_position",
+            "gps_velocity", "quaternion")
+    best = dict.fromkeys(keys, math.inf)
+    for _ in range(repeats):
+        m = copy.deepcopy(base)
+        acc = dict.fromkeys(keys, 0)
+        for s in seq:
+            t0 = pc()
+            m.propagate(s[0], s[1], s[2])
+            t1 = pc()
+            m._update_earth(s[0])
+            t2 = pc()
+            m._ws.prepare(m._acc_pending)  # what the first update of the step would do
+            m._acc_pending, m._sane_t = False, m.t_s
+            t3 = pc()
+            m.update_gps_position(s[0], s[3])
+            t4 = pc()
+            m.update_gps_velocity(s[0], s[4])
+            t5 = pc()
+            m.update_quaternion(s[0], s[5], "inertial")
+            t6 = pc()
+            for k, a, b in zip(keys, (t0, t1, t2, t3, t4, t5), (t1, t2, t3, t4, t5, t6),
+                               strict=True):
+                acc[k] += b - a
+        for k in keys:
+            best[k] = min(best[k], acc[k] / len(seq) / 1e3)
+    out = {k: round(v, 2) for k, v in best.items()}
+    out["sum"] = round(sum(best.values()), 2)
+    return out
 
 
 def main(argv=None) -> dict:
@@ -233,6 +284,8 @@ def main(argv=None) -> dict:
                             for mode in ("per_sample", "accumulated")}
     res["baseline_filterpy_ekf"] = bench_filterpy(args.cycles, args.repeats)
     res["breakdown_us"] = breakdown(args.repeats)
+    res["cycle_split_us"] = {mode: cycle_split(mode, args.cycles, args.repeats)
+                             for mode in ("per_sample", "accumulated")}
     res["load_average_1min_end"] = os.getloadavg()[0]
     best = min(res["per_sample"]["cycle_us"], res["accumulated"]["cycle_us"])
     res["speedup_vs_filterpy_cycle"] = res["baseline_filterpy_ekf"]["cycle_us"] / best
