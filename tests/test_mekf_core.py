@@ -223,12 +223,18 @@ def _pair(**filt):
             Mekf({**cfg, "filter": {**cfg["filter"], "kernels": "numpy"}}))
 
 
-def _fly_both(pair, seed, steps=1500):
-    """The same measurement sequence through both filters; every update kind, a gap, a restart."""
+def _fly_both(pair, seed, steps=1500, restore_both=False):
+    """The same measurement sequence through both filters; every update kind, a gap, a restart.
+
+    ``restore_both``: restart ``a`` from its own state too, so that both rebuild the
+    step-length and gravity-gradient parts of Phi at the same point (bit-identical runs).
+    """
     a, b = pair
     rng = np.random.default_rng(seed)
     truth = Truth(a, rng)
     run(a, truth, duration_s=0.2, imu_hz=100.0)
+    if restore_both:
+        a.restore_state(a.state())
     b.restore_state(a.state())
     b.eo = copy.deepcopy(a.eo)  # the same precession-nutation epoch: bit-identical frames
     b._earth_t, b._earth_slow = math.nan, -1
@@ -294,6 +300,65 @@ def test_both_backends_fly_the_same_filter(mode, extra):
         assert (sa.accepted, sa.rejected) == (sb.accepted, sb.rejected)
         assert sa.accepted > 0
     assert int(a.status) == int(b.status)
+
+
+@pytest.mark.parametrize("mode, extra", [("per_sample", {}), ("accumulated", {}),
+                                         ("per_sample", _IN_ORBIT)],
+                         ids=["per_sample", "accumulated", "in_orbit_linearisation"])
+def test_one_call_paths_are_the_step_by_step_kernels(mode, extra):
+    """Workspace.update / step (one call per update and per IMU step) do the arithmetic of
+    the model, fuse, correct, strapdown, build_phi and transition kernels in the same
+    order: the filter flies bit-identically with them switched off."""
+    cfg = {"filter": {"blocks": list(BLOCK_NAMES), "kernels": "compiled",
+                      "covariance_mode": mode, "lever_arm_body_m": [0.05, -0.02, 0.1], **extra}}
+    fast, slow = Mekf(cfg), Mekf(cfg)
+    assert fast._fast and fast._fast_step
+    slow._fast = slow._fast_step = False
+    a, b = _fly_both((fast, slow), seed=4, restore_both=True)
+    assert np.array_equal(np.array(a.covariance), np.array(b.covariance))
+    assert np.array_equal(a.state()["r"], b.state()["r"])
+    assert np.array_equal(a.q_body_eci, b.q_body_eci)
+    for name in BLOCK_NAMES:
+        assert np.array_equal(a.sensor_error(name), b.sensor_error(name)), name
+    assert a.counters == b.counters
+    for kind in mekf_module.Meas:
+        sa, sb = a.innovation(kind), b.innovation(kind)
+        assert (sa.accepted, sa.rejected, sa.nis) == (sb.accepted, sb.rejected, sb.nis)
+        assert np.array_equal(sa.innovation, sb.innovation)
+    assert int(a.status) == int(b.status)
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+@pytest.mark.parametrize("mode", ["per_sample", "accumulated"])
+def test_first_gain_of_a_step_needs_a_positive_definite_covariance(kernels, mode):
+    """A covariance that is not positive definite at the first gain of a filter step is
+    refused before anything is fused: the update is rejected as INVALID and the filter
+    declares divergence (both backends, both covariance modes)."""
+    m = Mekf({"filter": {"kernels": kernels, "covariance_mode": mode}})
+    truth = Truth(m, np.random.default_rng(2))
+    run(m, truth, duration_s=0.5, imu_hz=100.0)
+    t = m.t_s + 0.01
+    w, f = truth.imu(0.01)
+    truth.advance(t)
+    m.propagate(t, w, f)
+    zp, _ = truth.gps(t)
+    m.P[5, 7] = m.P[7, 5] = 1e6  # |correlation| >> 1
+    x_before = m.state()["r"]
+    assert not m.update_gps_position(t, zp)
+    assert m.innovation(mekf_module.Meas.POSITION).last_reject == mekf_module.Reject.INVALID
+    assert m.status & mekf_module.MekfStatus.DIVERGED
+    assert m.counters["divergences"] == 1
+    assert np.array_equal(m.state()["r"], x_before)
+
+
+def test_workspace_refuses_misfitting_arrays():
+    m = Mekf({"filter": {"kernels": "compiled"}})
+    with pytest.raises(ValueError, match="arrays"):
+        core.Workspace((m.P,), 6, 9, 12, 15, 7.29e-5)
+    with pytest.raises((TypeError, ValueError)):
+        core.Workspace(tuple(np.zeros((3, 3)) for _ in range(45)), 6, 9, 12, 15, 7.29e-5)
+    with pytest.raises(ValueError, match="kind"):
+        m._ws.update(3, 0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, None)
 
 
 def test_reduced_layout_runs_the_same_on_both_backends():
