@@ -1521,11 +1521,9 @@ class Mekf:
         if cov_rad2 is not None:
             finite = finite and math.isfinite(float(cov_rad2[0][0] + cov_rad2[1][1]
                                                     + cov_rad2[2][2]))
-        if frame not in ("inertial", "ned"):
-            finite = False
-        if not self._precheck(Meas.QUATERNION, t_s, finite):
-            return False
-        if self._fast and frame == "inertial" and not self._st & _REINIT:  # in one call
+        if (finite and frame == "inertial" and self._fast  # _precheck passes: in one call
+                and not self._st & (_NOT_INIT | _REINIT) and math.isfinite(t_s)
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
             e = 1.0 / math.sqrt(nq)  # |q| within 1e-3 of 1 (checked above)
             var = self.r_quat_var
             if cov_rad2 is not None:
@@ -1535,6 +1533,10 @@ class Mekf:
                         rm[a, b] = 0.5 * (cov_rad2[a][b] + cov_rad2[b][a])
                 var = -1.0
             return self._update3(2, t_s, var, q0 * e, q1 * e, q2 * e, q3 * e, None)
+        if frame not in ("inertial", "ned"):
+            finite = False
+        if not self._precheck(Meas.QUATERNION, t_s, finite):
+            return False
         if self._acc_pending:
             self._flush()
         qi = self._q_meas_i
