@@ -7,7 +7,10 @@
  * in the same order of operations where that matters, on the filter's own
  * preallocated numpy arrays (buffer protocol, no numpy C API, nothing
  * allocated): one call per strapdown step, one per covariance transition,
- * one per measurement update.
+ * one per measurement update. The Workspace type (end of the file) holds the
+ * buffers of one filter's arrays so that a whole IMU step or a whole 3-row
+ * update is one call with scalar arguments, reusing the same *_core
+ * functions as the per-kernel entry points.
  *
  * Each kernel has a reference implementation in numpy in flight/mekf.py (the
  * "numpy" backend, used when this module is not built); tests/test_mekf_core.py

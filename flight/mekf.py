@@ -52,9 +52,13 @@ Design notes (why the code looks like this):
 * **Speed: two backends, one filter.** At this size a numpy call costs ~1 us
   whatever its size, so the hot path has a compiled backend,
   :mod:`flight._mekf_core` (``flight/_mekf_core.c``, built by ``pip install``
-  where a C compiler exists): one call per strapdown step, per covariance
-  transition, per measurement model and per Joseph update, on the same
-  preallocated arrays. The numpy code beside each call is the reference
+  where a C compiler exists), on the same preallocated arrays: a
+  ``Workspace`` holding their buffers makes a nominal IMU step one call
+  (:meth:`Mekf._step`) and a GPS position, 3-d GPS velocity or inertial
+  quaternion update one call (:meth:`Mekf._update3`: model, first-gain
+  symmetrisation and Cholesky proof, gate, gain, Joseph form, correction);
+  the other paths call one kernel per strapdown step, transition,
+  measurement model and Joseph update. The numpy code beside each call is the reference
   backend (``filter.kernels = "numpy"``, and what runs where the module is
   not built); it is organised by call count (scalar float code for vectors
   and quaternions, the transition from one template product, the Joseph
