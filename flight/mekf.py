@@ -52,9 +52,13 @@ Design notes (why the code looks like this):
 * **Speed: two backends, one filter.** At this size a numpy call costs ~1 us
   whatever its size, so the hot path has a compiled backend,
   :mod:`flight._mekf_core` (``flight/_mekf_core.c``, built by ``pip install``
-  where a C compiler exists): one call per strapdown step, per covariance
-  transition, per measurement model and per Joseph update, on the same
-  preallocated arrays. The numpy code beside each call is the reference
+  where a C compiler exists), on the same preallocated arrays: a
+  ``Workspace`` holding their buffers makes a nominal IMU step one call
+  (:meth:`Mekf._step`) and a GPS position, 3-d GPS velocity or inertial
+  quaternion update one call (:meth:`Mekf._update3`: model, first-gain
+  symmetrisation and Cholesky proof, gate, gain, Joseph form, correction);
+  the other paths call one kernel per strapdown step, transition,
+  measurement model and Joseph update. The numpy code beside each call is the reference
   backend (``filter.kernels = "numpy"``, and what runs where the module is
   not built); it is organised by call count (scalar float code for vectors
   and quaternions, the transition from one template product, the Joseph
@@ -159,6 +163,19 @@ _STEP_FLAGS = _IMU_INVALID | _TIME_BACKWARDS | _COASTED | _TIME_JUMP
 _MEAS_BIT = (int(MekfStatus.POS_REJECTED), int(MekfStatus.VEL_REJECTED),
              int(MekfStatus.QUAT_REJECTED), int(MekfStatus.VEC_REJECTED))
 _STATUS_CACHE: dict[int, MekfStatus] = {}
+
+# flags of flight._mekf_core.Workspace.update (the same values as in _mekf_core.c)
+_WF_PREPARE = 1  # first gain of the filter step: flush, symmetrise, Cholesky proof
+_WF_PENDING = 2  # an accumulated transition is pending
+_WF_APPLY = 4  # apply an accepted update (not while re-initialising)
+_WF_JACOBIAN = 8  # covariance reset Jacobian of the attitude reset
+_WF_ATTCORR = 16  # add the attitude correction to the rate estimate's _att_corr
+_WF_LEVER = 32  # GPS position: non-zero lever arm
+_NEG_INF = -math.inf
+# flags of flight._mekf_core.Workspace.step
+_WS_COV = 1  # not re-initialising: transition factor and covariance
+_WS_ACC = 2  # accumulated covariance mode
+_WS_RATE = 4  # attitude block of D at the estimated rate
 
 
 def _status_word(v: int) -> MekfStatus:
@@ -448,6 +465,8 @@ class Mekf:
         self._omega_e_x = np.zeros((3, 3))
         self.eo = frames.EarthOrientation()
         self._earth_t = math.nan
+        self._nrw_t = math.nan  # _earth_t of _neg_rt_wx
+        self._fast = False  # set below, with the compiled workspace
         self._earth_slow = -1  # EarthOrientation.n_slow_updates at the last pole refresh
 
         # ---- read-only views for the accessors
@@ -459,6 +478,41 @@ class Mekf:
         self._ro = {name: ro(a) for name, a in
                     (("r", self.r), ("v", self.v), ("q", self.q), ("P", self.P))}
         self._ro.update({name: ro(a) for name, a in self._nominal.items()})
+
+        # ---- compiled workspace: the buffers of the arrays above, held once (the arrays
+        # are filled in place and never rebound), so that an update is one call with
+        # scalar arguments (Mekf._update3). Subclasses that override _fuse or
+        # _apply_correction (hil.budget.RecordingMekf) keep the step-by-step path.
+        self._ws = None
+        if self._core is not None:
+            idx = self.index
+            self._ws = self._core.Workspace(
+                (self.P, self._chol, self._zero_prior_mask, self._phi_acc, self._q_acc,
+                 self._t9n, self._xs, self.q, self._dx, self._att_corr, self._acc_eci,
+                 self.lever_arm_body_m, self._omega_e, self._neg_rt_wx, self._y[2],
+                 self._r_meas[2], self._ct[2], self._s[2], self._s_inv[2], self._kt[2],
+                 *self._h_kind, *(self.stats[k].innovation for k in range(3)),
+                 *(self.stats[k].sigma for k in range(3)),
+                 self.s_a, self.gamma_a, self.s_g, self.gamma_g, self._k_a_inv, self._k_g_inv,
+                 self._sens_tpl_k[0], self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1],
+                 self._u7, self._omega_prev, self._g_eci, self._a_t, self._dfac, self._pole,
+                 _GRAVITY_CONSTANTS, self._tpl, self._u_phi, self._tpl_out, self._phi_out,
+                 self._omega_lin, self.phi_top, self._qd, self.b_a, self.b_g),
+                idx["att"].start, idx["b_q"].start if "b_q" in idx else -1, self._i_bp,
+                self._i_bv, OMEGA_EARTH_RAD_S)
+        self._fast = (self._ws is not None and type(self)._fuse is Mekf._fuse
+                      and type(self)._apply_correction is Mekf._apply_correction)
+        # one call per IMU step (Mekf._step) for the full layout, unless a subclass
+        # intercepts the transition (hil.budget.RecordingMekf records it)
+        self._fast_step = (self._ws is not None and self._dense_runs is None
+                           and type(self)._build_phi is Mekf._build_phi
+                           and type(self)._propagate_covariance is Mekf._propagate_covariance
+                           and type(self)._apply_transition is Mekf._apply_transition)
+        self._step_flags = (_WS_COV | (_WS_ACC if self.accumulate else 0)
+                            | (_WS_RATE if self.rate_tau_s > 0.0 else 0))
+        self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
+                          | (_WF_ATTCORR if self.rate_tau_s > 0.0 else 0)
+                          | (_WF_LEVER if self._has_lever_arm else 0))
 
     def _initial_variances(self, s: Mapping[str, float]) -> np.ndarray:
         per_block = {
@@ -506,7 +560,15 @@ class Mekf:
             self._omega_e[1] = w * self._pole[1]
             self._omega_e[2] = w * self._pole[2]
             quat.skew(self._omega_e, out=self._omega_e_x)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = eo.ecef_to_gcrf.tolist()
+        if self._fast:  # Workspace.update forms it from R itself (see _fill_neg_rt_wx)
+            self._nrw_t = math.nan
+        else:
+            self._fill_neg_rt_wx()
+
+    def _fill_neg_rt_wx(self) -> None:
+        """``-R^T [omega_E x]`` of the current Earth orientation into ``_neg_rt_wx``."""
+        self._nrw_t = self._earth_t
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.eo.ecef_to_gcrf.tolist()
         w = OMEGA_EARTH_RAD_S
         n = self._neg_rt_wx_flat  # rows: w (R^T)_1, -w (R^T)_0, 0
         n[0], n[1], n[2] = w * r01, w * r11, w * r21
@@ -552,6 +614,10 @@ class Mekf:
         (``K^-1 [I, diag x, J(x)]`` over ``[f, w, 1]``, one product per sensor).
         """
         self._imu_dirty = False
+        if self._ws is not None:  # the same on the held arrays (_kinv_t: numpy backend only)
+            if not self._ws.imu_refresh():
+                self._declare_divergence()
+            return
         if self._core is not None:
             ok = self._core.imu_refresh(self.s_a, self.gamma_a, self.s_g, self.gamma_g,
                                         self._k_a_inv, self._k_g_inv, self._sens_tpl_k[0],
@@ -614,7 +680,9 @@ class Mekf:
             self._refresh_imu_correction()
         # corrected sample x_hat = K^-1 (y - b) (flight.imu_model)
         om = fh = None
-        if self._core is not None:
+        if self._ws is not None:  # the same on the held arrays
+            self._ws.imu_sample(w0, w1, w2, f0, f1, f2)
+        elif self._core is not None:
             self._core.imu_sample(self._u7, self._k_a_inv, self._k_g_inv, self.b_a, self.b_g,
                                   w0, w1, w2, f0, f1, f2)
         else:  # in floats
@@ -764,6 +832,20 @@ class Mekf:
         ``om``, ``fh``: the corrected rate and specific force as float triples
         (default: read from the work arrays).
         """
+        if self._fast_step:
+            hp = h  # Phi's step length, as _build_phi takes it
+            if abs(h - self.dt_nominal_s) <= 1e-9 * self.dt_nominal_s:
+                hp = self.dt_nominal_s
+            if hp == self._phi_h and self.t_s - self._ggrad_t < _GRAVITY_GRADIENT_INTERVAL_S:
+                # strapdown, Phi and its covariance step in one call (the step length and
+                # the 1 Hz gravity block are already in Phi: else the path below)
+                if self._st & _REINIT:
+                    self._ws.step(h, hp, self._have_prev, self.gravity_degree, 0)
+                    return
+                self._ws.step(h, hp, self._have_prev, self.gravity_degree, self._step_flags)
+                if self.accumulate:
+                    self._acc_pending = True
+                return
         if self._core is not None:  # strapdown with gravity at r- in one call
             self._core.strapdown(self._xs, self.q, self._u7, self._omega_prev, self._g_eci,
                                  self._a_t, self._dfac, self._acc_eci, h, self._have_prev,
@@ -998,7 +1080,10 @@ class Mekf:
 
     def _flush(self) -> None:
         """Apply the accumulated transition (accumulated mode) before P is used."""
-        if self._acc_pending:
+        if self._acc_pending and self._ws is not None:  # the same in one call
+            self._ws.flush()
+            self._acc_pending = False
+        elif self._acc_pending:
             self._apply_transition(self._phi_acc, self._q_acc)
             self._phi_acc.fill(0.0)
             for i in range(9):
@@ -1060,8 +1145,13 @@ class Mekf:
         p = self.P
         if self._sane_t != self.t_s:  # once per filter step: P must be sane before a gain
             self._sane_t = self.t_s
-            self._symmetrize_covariance()
-            if not self._cholesky_ok():
+            if self._ws is not None:  # (flush,) symmetrise and Cholesky in one call
+                ok = self._ws.prepare(self._acc_pending)
+                self._acc_pending = False
+            else:
+                self._symmetrize_covariance()
+                ok = self._cholesky_ok()
+            if not ok:
                 self._declare_divergence()
                 self._reject(kind, Reject.INVALID)
                 return False
@@ -1145,6 +1235,48 @@ class Mekf:
         st.consecutive_gate = 0
         st.last_reject = Reject.NONE
         self._st &= ~_MEAS_BIT[kind]
+        return True
+
+    def _update3(self, kind: int, t_s: float, var: float, z0: float, z1: float, z2: float,
+                 z3: float, rot) -> bool:
+        """A 3-row update (GPS position, 3-d GPS velocity, inertial quaternion) in one
+        compiled call: the model, once per filter step the flush + symmetrisation +
+        Cholesky proof, the gate, the gain, the Joseph form and the correction
+        (:class:`flight._mekf_core.Workspace`). The same arithmetic and the same
+        bookkeeping as the model kernel, :meth:`_fuse` and :meth:`_accepted`; used
+        when the compiled backend is built, the filter is not re-initialising, and
+        the class does not override ``_fuse`` / ``_apply_correction``.
+        """
+        st = self.stats[kind]
+        thr = st.threshold[3]
+        flags = self._ws_flags
+        if self._sane_t != self.t_s or self._acc_pending:  # first gain of this filter step
+            self._sane_t = self.t_s
+            flags |= (_WF_PREPARE | _WF_PENDING) if self._acc_pending else _WF_PREPARE
+            self._acc_pending = False
+        self._last_m = 3
+        self._h[2] = self._h_kind[kind]
+        nis = self._ws.update(kind, flags, thr, var, self.t_s - t_s, z0, z1, z2, z3, rot)
+        if nis != nis:  # S not positive definite or not finite
+            self._reject(kind, Reject.INVALID)
+            return False
+        if nis == _NEG_INF:  # P not positive definite: nothing fused
+            self._declare_divergence()
+            self._reject(kind, Reject.INVALID)
+            return False
+        st.dim = 3
+        st.nis = nis
+        st.t_s = t_s
+        st.test_ratio = nis / thr
+        if not (nis <= thr):
+            self._reject(kind, Reject.GATE)
+            return False
+        st.accepted += 1
+        st.consecutive_gate = 0
+        st.last_reject = Reject.NONE
+        self._st &= ~_MEAS_BIT[kind]
+        if self._imu_sk:
+            self._imu_dirty = True
         return True
 
     def _apply_correction(self) -> None:
@@ -1234,6 +1366,12 @@ class Mekf:
         """
         x0, x1, x2 = _floats3(r_ecef_m)
         sig = self.r_pos_var if sigma_m is None else sigma_m * sigma_m
+        if (self._fast and not self._st & (_NOT_INIT | _REINIT)  # _precheck passes, in one call
+                and math.isfinite(x0 + x1 + x2 + sig + t_s) and sig > 0
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
+            if t_s != self._earth_t:
+                self._update_earth(t_s)
+            return self._update3(0, t_s, sig, x0, x1, x2, 0.0, self.eo.ecef_to_gcrf)
         if not self._precheck(Meas.POSITION, t_s, math.isfinite(x0 + x1 + x2 + sig) and sig > 0):
             return False
         if self._acc_pending:
@@ -1291,6 +1429,12 @@ class Mekf:
         """
         z0, z1, z2 = _floats3(v_ecef_m_s)
         sig = self.r_vel_var if sigma_m_s is None else sigma_m_s * sigma_m_s
+        if (self._fast and not (horizontal_only or self._st & (_NOT_INIT | _REINIT))
+                and math.isfinite(z0 + z1 + z2 + sig + t_s) and sig > 0  # _precheck passes
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
+            if t_s != self._earth_t:
+                self._update_earth(t_s)
+            return self._update3(1, t_s, sig, z0, z1, z2, 0.0, self.eo.ecef_to_gcrf)
         if not self._precheck(Meas.VELOCITY, t_s, math.isfinite(z0 + z1 + z2 + sig) and sig > 0):
             return False
         if self._acc_pending:
@@ -1300,6 +1444,8 @@ class Mekf:
             return True
         h3 = self._h_kind[Meas.VELOCITY]
         y3 = self._y[2]
+        if self._nrw_t != self._earth_t:
+            self._fill_neg_rt_wx()
         if self._core is not None:  # prediction, innovation, H and R in one call
             self._core.gps_velocity_model(
                 self._xs, self._acc_eci, self.t_s - t_s, self.eo.ecef_to_gcrf, self._omega_e,
@@ -1379,6 +1525,18 @@ class Mekf:
         if cov_rad2 is not None:
             finite = finite and math.isfinite(float(cov_rad2[0][0] + cov_rad2[1][1]
                                                     + cov_rad2[2][2]))
+        if (finite and frame == "inertial" and self._fast  # _precheck passes: in one call
+                and not self._st & (_NOT_INIT | _REINIT) and math.isfinite(t_s)
+                and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
+            e = 1.0 / math.sqrt(nq)  # |q| within 1e-3 of 1 (checked above)
+            var = self.r_quat_var
+            if cov_rad2 is not None:
+                rm = self._r_meas[2]
+                for a in range(3):
+                    for b in range(3):
+                        rm[a, b] = 0.5 * (cov_rad2[a][b] + cov_rad2[b][a])
+                var = -1.0
+            return self._update3(2, t_s, var, q0 * e, q1 * e, q2 * e, q3 * e, None)
         if frame not in ("inertial", "ned"):
             finite = False
         if not self._precheck(Meas.QUATERNION, t_s, finite):
