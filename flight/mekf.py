@@ -1523,6 +1523,8 @@ class Mekf:
         nq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         finite = math.isfinite(nq) and abs(nq - 1.0) < 1e-3
         if cov_rad2 is not None:
+            if type(cov_rad2) is np.ndarray:  # floats once: 18 numpy element reads cost ~4 us
+                cov_rad2 = cov_rad2.tolist()
             finite = finite and math.isfinite(float(cov_rad2[0][0] + cov_rad2[1][1]
                                                     + cov_rad2[2][2]))
         if (finite and frame == "inertial" and self._fast  # _precheck passes: in one call
