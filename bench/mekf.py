@@ -192,6 +192,7 @@ def breakdown(repeats: int) -> dict:
     qm = truth.quaternion(m.t_s)
     m.update_gps_position(m.t_s, zp)
     clock = [m.t_s]
+    cov_q = np.eye(3) * 1e3  # built once: the timed call passes it, as the App passes TRIAD's
 
     def prop():
         clock[0] += 0.01
@@ -213,7 +214,7 @@ def breakdown(repeats: int) -> dict:
         "update_gps_position_after_first": lambda: m.update_gps_position(m.t_s, zp, 1e3),
         "update_gps_velocity_after_first": lambda: m.update_gps_velocity(m.t_s, zv, 1e3),
         "update_quaternion_after_first": lambda: m.update_quaternion(m.t_s, qm, "inertial",
-                                                                     np.eye(3) * 1e3),
+                                                                     cov_q),
         "fuse_3_rows": lambda: m._fuse(Meas.POSITION, 3, m.t_s),
         "apply_correction": m._apply_correction,
     }
