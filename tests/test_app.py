@@ -368,9 +368,12 @@ def test_app_checkpoint_write_failure_is_an_event_not_a_task_failure(tmp_path):
     d = tmp_path / "gone"
     d.write_text("not a directory")
     app.checkpoint.tmp_path = str(d / "x.tmp")
-    for _ in range(300):
-        exe.step()
-    assert app.ckpt_writer.flush(5.0)
+    # three 1 s checkpoint periods, each write finished before the next (the simulated
+    # clock never idles, so unflushed submissions would coalesce into one write)
+    for _ in range(3):
+        for _ in range(100):
+            exe.step()
+        assert app.ckpt_writer.flush(5.0)
     for _ in range(100):
         exe.step()
     failed = [e for e in events(app) if e[2] == AppEvent.CHECKPOINT_FAILED]
