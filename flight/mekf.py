@@ -1163,12 +1163,7 @@ class Mekf:
             if nis != nis:  # S not positive definite or not finite
                 self._reject(kind, Reject.INVALID)
                 return False
-            st.dim = m
-            st.nis = nis
-            st.t_s = t_s
-            st.test_ratio = nis / thr
-            if not (nis <= thr):
-                self._reject(kind, Reject.GATE)
+            if not self._gated(kind, st, m, t_s, nis, thr):
                 return False
             if self._st & _REINIT:
                 return False
@@ -1187,9 +1182,8 @@ class Mekf:
             for b in range(m):
                 acc += inv[a * m + b] * yl[b]
             nis += yl[a] * acc
-        self._innovation_stats(st, m, t_s, nis, thr, y, s)
-        if not (nis <= thr):  # also catches NaN
-            self._reject(kind, Reject.GATE)
+        self._innovation_stats(st, m, y, s)
+        if not self._gated(kind, st, m, t_s, nis, thr):  # (also catches NaN)
             return False
         if self._st & _REINIT:
             return False
@@ -1212,9 +1206,9 @@ class Mekf:
         return self._accepted(kind, st)
 
     @staticmethod
-    def _innovation_stats(st: InnovationStats, m: int, t_s: float, nis: float, thr: float,
-                          y: np.ndarray, s: np.ndarray) -> None:
-        """Record an innovation that reached the gate (values, sigmas, NIS, test ratio)."""
+    def _innovation_stats(st: InnovationStats, m: int, y: np.ndarray, s: np.ndarray) -> None:
+        """Record an innovation that reached the gate: values and sigmas (numpy backend;
+        the compiled fuse writes them itself). NIS and test ratio: :meth:`_gated`."""
         innov, sig = st.innovation, st.sigma
         yl = y.tolist()
         sl = s.tolist()
@@ -1223,18 +1217,31 @@ class Mekf:
             sig[a] = math.sqrt(max(sl[a][a], 0.0))
         for a in range(m, 3):
             innov[a] = sig[a] = 0.0
+
+    def _gated(self, kind: Meas, st: InnovationStats, m: int, t_s: float, nis: float,
+               thr: float) -> bool:
+        """Record the NIS of an innovation that reached the gate; False (rejection
+        recorded) when it is outside (also NaN)."""
         st.dim = m
         st.nis = nis
         st.t_s = t_s
         st.test_ratio = nis / thr
+        if not (nis <= thr):
+            self._reject(kind, Reject.GATE)
+            return False
+        return True
 
-    def _accepted(self, kind: Meas, st: InnovationStats) -> bool:
-        """Apply the correction ``_dx`` of an accepted update and clear its rejection bit."""
-        self._apply_correction()
+    def _count_accepted(self, kind: Meas, st: InnovationStats) -> None:
+        """Count an accepted update and clear its rejection bit."""
         st.accepted += 1
         st.consecutive_gate = 0
         st.last_reject = Reject.NONE
         self._st &= ~_MEAS_BIT[kind]
+
+    def _accepted(self, kind: Meas, st: InnovationStats) -> bool:
+        """Apply the correction ``_dx`` of an accepted update and count it."""
+        self._apply_correction()
+        self._count_accepted(kind, st)
         return True
 
     def _update3(self, kind: int, t_s: float, var: float, z0: float, z1: float, z2: float,
@@ -1264,17 +1271,9 @@ class Mekf:
             self._declare_divergence()
             self._reject(kind, Reject.INVALID)
             return False
-        st.dim = 3
-        st.nis = nis
-        st.t_s = t_s
-        st.test_ratio = nis / thr
-        if not (nis <= thr):
-            self._reject(kind, Reject.GATE)
+        if not self._gated(kind, st, 3, t_s, nis, thr):
             return False
-        st.accepted += 1
-        st.consecutive_gate = 0
-        st.last_reject = Reject.NONE
-        self._st &= ~_MEAS_BIT[kind]
+        self._count_accepted(kind, st)  # (the correction was applied in the call)
         if self._imu_sk:
             self._imu_dirty = True
         return True
