@@ -22,8 +22,8 @@ found:
   sensor-error estimate beyond ``PLAUSIBLE_SIGMAS`` prior sigmas): an
   exponent flip of a position or bias keeps every other invariant.
 
-Intended use by the application, each frame (not wired in ``flight/app.py``
-yet; the fault campaign ``python -m hil faults --campaign seu`` drives it)::
+Use by the application, each frame (``flight/app.py`` ``task_guard_check`` /
+``task_guard_seal``; the fault campaign ``python -m hil faults --campaign seu`` drives it too)::
 
     bad = guard.verify() | guard.invariants() | guard.check()
     if bad & Upset.PARAM_CRC: guard.repair()
