@@ -1,6 +1,7 @@
 """Wall time of the 100-run Monte Carlo of the paper scenario, and the 1 -> 2 worker speed-up.
 
-Prints one JSON object, with the campaign's consistency figures (issue 6). Baseline in the same run: one filter run in this
+Prints one JSON object, with the campaign's consistency figures (issue 6) and the
+NEES fractions of a sweep over seeds 1..N (the slow test's criterion). Baseline in the same run: one filter run in this
 process (the per-run cost the campaign parallelises). ``--runs`` and
 ``--repeats`` change the campaign size and the number of repeats (medians).
 The machine is shared: the JSON also gives the 1-minute load average at start
@@ -41,6 +42,9 @@ def main() -> None:
     ap.add_argument("--speedup-runs", type=int, default=6)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
+    ap.add_argument("--sweep-seeds", type=int, default=10,
+                    help="also run campaigns with seeds 1..N and report their NEES fractions "
+                         "(the slow test_campaign_fraction_across_seeds; 0: skip)")
     a = ap.parse_args()
     scn = load_scenario("paper")
     seed = scn["scenario"]["seed"] if a.seed is None else a.seed
@@ -53,6 +57,8 @@ def main() -> None:
     t100, mc = median_s(lambda: run_monte_carlo(scn, a.runs, seed, 2, progress=False), a.repeats)
     cpu100 = (_cpu_s() - cpu0) / a.repeats
     s = summarize(mc)
+    sweep = [summarize(run_monte_carlo(scn, a.runs, k, 2, progress=False))
+             ["nees"]["fraction_of_epochs_inside"] for k in range(1, a.sweep_seeds + 1)]
     print(json.dumps({
         "scenario": "paper", "imu_hz": scn["rates"]["imu_hz"], "runs": a.runs, "seed": seed,
         "montecarlo_wall_s_2_workers": round(t100, 2), "target_s": 30.0,
@@ -63,6 +69,11 @@ def main() -> None:
         "wall_s_2_workers": round(t2, 2), "speedup_1_to_2": round(t1 / t2, 2),
         "nees_fraction_of_epochs_inside_95": s["nees"]["fraction_of_epochs_inside"],
         "rms_over_sigma_final": s["final"]["rms_over_sigma"],
+        "nees_fraction_seed_sweep": {
+            "seeds": list(range(1, a.sweep_seeds + 1)), "fractions": sweep,
+            "mean": round(sum(sweep) / len(sweep), 4) if sweep else None,
+            "min": min(sweep) if sweep else None,
+            "criterion": "mean >= 0.95 and min >= 0.90"},
     }))
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from hil.budget import budget
 from hil.montecarlo import run_monte_carlo, summarize, write_monte_carlo
 from hil.scenario import SCENARIO_DIR, load_scenario, scenario_from_mapping
 
@@ -53,23 +54,50 @@ def test_short_campaign_consistent(tmp_path):
         assert (tmp_path / f).stat().st_size > 0
 
 
-@pytest.mark.slow
-def test_reference_campaign_acceptance():
-    """The issue's acceptance (bench/montecarlo.py times it): the Monte Carlo of the reference
-    scenario, 100 runs as ``python -m hil montecarlo --scenario paper --runs 100`` draws them
-    (the scenario's own seed), has NEES inside its 95 % interval for at least 95 % of the
-    epochs and RMS within 20 % of sigma at 60 s for each block.
-
-    One campaign's epochs share its 100 GPS-bias and b_q draws, so its fraction is itself a
-    random number whose mean is ~0.95 for a consistent filter; ten more campaigns (seeds
-    1..10) must average at least 0.95 with none below 0.90, so that no single lucky seed
-    carries the test (docs/analysis.md "Monte Carlo consistency")."""
+@pytest.fixture(scope="module")
+def reference():
+    """The reference campaign exactly as ``python -m hil montecarlo --scenario paper --runs
+    100`` draws it (the scenario's own seed; ~6 s on two workers)."""
     scn = load_scenario("paper")
-    s = summarize(run_monte_carlo(scn, 100, seed=scn["scenario"]["seed"], workers=2,
-                                  progress=False))
-    assert s["nees"]["fraction_of_epochs_inside"] >= 0.95
+    return scn, summarize(run_monte_carlo(scn, 100, seed=scn["scenario"]["seed"], workers=2,
+                                          progress=False))
+
+
+def test_reference_campaign_acceptance(reference):
+    """Issue 6's acceptance on the reference campaign: NEES inside its 95 % interval for at
+    least 95 % of the epochs, and RMS within 20 % of the filter sigma at 60 s, every axis."""
+    _, s = reference
+    assert s["time_s"] == pytest.approx(60.0) and s["runs"] == 100
+    assert s["nees"]["fraction_of_epochs_inside"] >= 0.95, s["nees"]
     for b in ("position", "velocity", "attitude"):
-        assert all(abs(r - 1.0) < 0.2 for r in s["final"]["rms_over_sigma"][b])
+        assert all(abs(r - 1.0) < 0.2 for r in s["final"]["rms_over_sigma"][b]), \
+            (b, s["final"]["rms_over_sigma"][b])
+
+
+def test_reference_campaign_rms_agrees_with_budget_rss(reference):
+    """The Monte Carlo RMS at 60 s agrees with the error budget's RSS (linear covariance
+    analysis, hil.budget) within sampling error: with R = 100 runs and a consistent model
+    R * rms^2 / rss^2 ~ chi2(R) per axis; the 9 axes are tested at a family-wise 95 %
+    (Bonferroni, 0.05 / 9 per axis). A budget off by 20 % on any axis fails it."""
+    scn, s = reference
+    b = budget(scn, time_s=s["time_s"])
+    r = s["runs"]
+    lo, hi = np.sqrt(chi2.ppf([0.025 / 9, 1 - 0.025 / 9], r) / r)
+    assert 0.80 < lo and hi < 1.20  # the interval is narrow enough to mean something
+    ratios = {k: np.array(s["final"]["rms_error"][k]) / np.array(b["rss"][k])
+              for k in ("position_m", "velocity_m_s", "attitude_deg")}
+    for k, x in ratios.items():
+        assert np.all((lo <= x) & (x <= hi)), (k, x.tolist(), (lo, hi))
+
+
+@pytest.mark.slow
+def test_campaign_fraction_across_seeds():
+    """One campaign's epochs share its 100 GPS-bias and b_q draws, so its NEES fraction is
+    itself a random number whose mean is ~0.95 for a consistent filter; ten more campaigns
+    (seeds 1..10) must average at least 0.95 with none below 0.90, so that no single lucky
+    seed carries the acceptance (docs/analysis.md "Monte Carlo consistency"). ~50 s;
+    ``python bench/montecarlo.py`` reports the same sweep (``nees_fraction_seed_sweep``)."""
+    scn = load_scenario("paper")
     fractions = [summarize(run_monte_carlo(scn, 100, seed=k, workers=2, progress=False))
                  ["nees"]["fraction_of_epochs_inside"] for k in range(1, 11)]
     assert np.mean(fractions) >= 0.95 and min(fractions) >= 0.90, fractions
