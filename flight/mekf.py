@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 from collections.abc import Mapping
 from enum import IntEnum, IntFlag
 from pathlib import Path
@@ -107,6 +108,8 @@ _GRAVITY_CONSTANTS.flags.writeable = False
 """flight.gravity's constants for the compiled strapdown: [GM, a, r_min, J_0..J_6]."""
 _GRAVITY_GRADIENT_INTERVAL_S = 1.0  # gradient enters Phi as G*dt ~ 1e-8: refresh at 1 Hz
 _PD_CHECK_INTERVAL_S = 1.0  # full positive-definiteness check (in-place Cholesky)
+_REINIT_PLAUSIBLE_SIGMAS = 5.0  # sensor-error estimates beyond this are reset at a restart
+_IMPLAUSIBLE_SIGMAS = 10.0  # an estimate beyond this many prior sigmas is a divergence
 _INVARIANT_CHECK_INTERVAL_S = 0.1  # finiteness / unit-q / variance checks while propagating
 
 
@@ -315,9 +318,11 @@ class Mekf:
         self.counters = {"imu_samples": 0, "imu_invalid": 0, "time_backwards": 0,
                          "time_jumps": 0, "coasted": 0, "covariance_repairs": 0,
                          "divergences": 0, "reinitializations": 0, "gate_reinits": 0,
-                         "reinit_requests": 0}
+                         "reinit_requests": 0, "reinit_sensor_resets": 0}
         self._reinit_have = [False, False, False]  # position, velocity, attitude
         self._reinit_t = [math.nan, math.nan, math.nan]  # their measurement times
+        self._reinit_r = np.zeros(3)  # position and velocity taken (GCRF) at those times
+        self._reinit_v = np.zeros(3)
         self._acc_eci = np.zeros(3)  # inertial acceleration of the last step (m/s^2)
 
         # ---- work arrays (propagation); see _build_phi for the factorisation
@@ -442,6 +447,14 @@ class Mekf:
         self._chol_in = np.zeros((n, n))
         self._zero_prior = tuple(j for j in range(n) if self.P0_diag[j] == 0.0)
         self._zero_prior_mask = (self.P0_diag == 0.0).astype(float)  # for the compiled Cholesky
+        # bound of a plausible estimate per error state (the invariant check): sensor
+        # errors and measurement biases within _IMPLAUSIBLE_SIGMAS prior sigmas; r, v and
+        # the attitude slot unbounded
+        self._plausible_lim = _IMPLAUSIBLE_SIGMAS * np.sqrt(self.P0_diag)
+        self._plausible_lim[0:9] = math.inf
+        self._plausible_lim[self._plausible_lim == 0.0] = math.inf
+        self._plausible_buf = np.zeros(self.n)
+        self._plausible_hit = np.zeros(self.n, dtype=bool)
         self._sane_t = math.nan
         self._colv = np.zeros(n)
         self._p_dd = self.P[:9, :9]
@@ -595,6 +608,10 @@ class Mekf:
         self._have_prev = False
         self._update_earth(self.t_s)
         self._ggrad_t = -math.inf
+        # the health checks run from the new time on (a start at an earlier time than the
+        # last check would otherwise hold them off until the clock passed it again)
+        self._inv_check_t = self._pd_check_t = -math.inf
+        self._sane_t = math.nan
         self._st = 0
 
     def _reset_covariance(self) -> None:
@@ -605,27 +622,30 @@ class Mekf:
         self._q_acc.fill(0.0)
         self._acc_pending = False
 
-    def _refresh_imu_correction(self) -> None:
+    def _refresh_imu_correction(self, declare: bool = True) -> bool:
         """Recompute ``K^-1`` of both sensors from the estimated s, gamma (flight.imu_model).
 
         Called lazily (once, before the next IMU sample) after updates change
         the estimates. Refreshes the float copies used by the scalar sample
         correction and the IMU part of the transition template
         (``K^-1 [I, diag x, J(x)]`` over ``[f, w, 1]``, one product per sensor).
+        Returns False when either ``K`` is singular (or not finite); that is a
+        divergence unless ``declare`` is False.
         """
         self._imu_dirty = False
         if self._ws is not None:  # the same on the held arrays (_kinv_t: numpy backend only)
-            if not self._ws.imu_refresh():
+            ok = self._ws.imu_refresh()
+            if not ok and declare:
                 self._declare_divergence()
-            return
+            return ok
         if self._core is not None:
             ok = self._core.imu_refresh(self.s_a, self.gamma_a, self.s_g, self.gamma_g,
                                         self._k_a_inv, self._k_g_inv, self._sens_tpl_k[0],
                                         self._sens_tpl_k[1], self._tpl_sens[0], self._tpl_sens[1])
             self._kinv_t = (self._k_a_inv_flat.tolist(), self._k_g_inv_flat.tolist())
-            if not ok:
+            if not ok and declare:
                 self._declare_divergence()
-            return
+            return ok
         ok = True
         inv_t = []
         for k, (s_arr, g_arr, k_inv) in enumerate(((self.s_a, self.gamma_a, self._k_a_inv),
@@ -638,8 +658,9 @@ class Mekf:
             np.matmul(k_inv, self._sens_tpl[k], out=self._tpl_sens[k])
             inv_t.append(inv)
         self._kinv_t = (inv_t[0], inv_t[1])
-        if not ok:
+        if not ok and declare:
             self._declare_divergence()
+        return ok
 
     # ------------------------------------------------------------------ propagation
 
@@ -656,6 +677,8 @@ class Mekf:
         if st & _NOT_INIT:
             self._st = st
             return _status_word(st)
+        if type(t_s) is not float:
+            t_s = _float(t_s)
         w0, w1, w2 = _floats3(omega_meas_rad_s)
         f0, f1, f2 = _floats3(f_meas_m_s2)
         if not (math.isfinite(t_s) and math.isfinite(w0 + w1 + w2) and math.isfinite(f0 + f1 + f2)):
@@ -1160,9 +1183,8 @@ class Mekf:
         if self._core is not None:  # gate, gain and Joseph form in one call
             nis = self._core.fuse(p, h, self._r_meas[i], y, thr, not (self._st & _REINIT),
                                   ct, s, s_inv, kt, self._dx, st.innovation, st.sigma)
-            if nis != nis:  # S not positive definite or not finite
-                self._reject(kind, Reject.INVALID)
-                return False
+            if nis != nis:  # S not positive definite or not finite, or y not finite
+                return self._invalid_innovation(kind, y)
             if not self._gated(kind, st, m, t_s, nis, thr):
                 return False
             if self._st & _REINIT:
@@ -1182,8 +1204,10 @@ class Mekf:
             for b in range(m):
                 acc += inv[a * m + b] * yl[b]
             nis += yl[a] * acc
+        if nis != nis:  # y not finite (S was checked by inverse_spd)
+            return self._invalid_innovation(kind, y)
         self._innovation_stats(st, m, y, s)
-        if not self._gated(kind, st, m, t_s, nis, thr):  # (also catches NaN)
+        if not self._gated(kind, st, m, t_s, nis, thr):
             return False
         if self._st & _REINIT:
             return False
@@ -1231,6 +1255,16 @@ class Mekf:
             return False
         return True
 
+    def _invalid_innovation(self, kind: Meas, y: np.ndarray) -> bool:
+        """An update whose S was not positive definite or whose innovation was not
+        finite: rejected INVALID. The measurement passed its finiteness test, so a
+        non-finite innovation means a non-finite prediction, i.e. state: that is a
+        divergence (re-initialise), on both backends alike. Returns False."""
+        if not math.isfinite(float(y.sum())):
+            self._declare_divergence()
+        self._reject(kind, Reject.INVALID)
+        return False
+
     def _count_accepted(self, kind: Meas, st: InnovationStats) -> None:
         """Count an accepted update and clear its rejection bit."""
         st.accepted += 1
@@ -1264,9 +1298,8 @@ class Mekf:
         self._last_m = 3
         self._h[2] = self._h_kind[kind]
         nis = self._ws.update(kind, flags, thr, var, self.t_s - t_s, z0, z1, z2, z3, rot)
-        if nis != nis:  # S not positive definite or not finite
-            self._reject(kind, Reject.INVALID)
-            return False
+        if nis != nis:  # S not positive definite or not finite, or y not finite
+            return self._invalid_innovation(kind, self._y[2])
         if nis == _NEG_INF:  # P not positive definite: nothing fused
             self._declare_divergence()
             self._reject(kind, Reject.INVALID)
@@ -1363,8 +1396,10 @@ class Mekf:
         at ``t_s``, ``l`` the lever arm (body), ``b_p`` the GPS bias (ECEF);
         ``r(t_s)`` is the position at the measurement time (:meth:`_rv_at`).
         """
+        if type(t_s) is not float:
+            t_s = _float(t_s)
         x0, x1, x2 = _floats3(r_ecef_m)
-        sig = self.r_pos_var if sigma_m is None else sigma_m * sigma_m
+        sig = self.r_pos_var if sigma_m is None else _variance(sigma_m)
         if (self._fast and not self._st & (_NOT_INIT | _REINIT)  # _precheck passes, in one call
                 and math.isfinite(x0 + x1 + x2 + sig + t_s) and sig > 0
                 and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
@@ -1426,8 +1461,10 @@ class Mekf:
         measurement, the prediction and the Jacobian onto local North and East
         at the filter's geodetic position.
         """
+        if type(t_s) is not float:
+            t_s = _float(t_s)
         z0, z1, z2 = _floats3(v_ecef_m_s)
-        sig = self.r_vel_var if sigma_m_s is None else sigma_m_s * sigma_m_s
+        sig = self.r_vel_var if sigma_m_s is None else _variance(sigma_m_s)
         if (self._fast and not (horizontal_only or self._st & (_NOT_INIT | _REINIT))
                 and math.isfinite(z0 + z1 + z2 + sig + t_s) and sig > 0  # _precheck passes
                 and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
@@ -1515,17 +1552,15 @@ class Mekf:
         ``H_dalpha = I``. ``cov_rad2``: 3x3 measurement covariance (e.g. from
         TRIAD), default ``quaternion_rad^2 I`` from config.
         """
-        if type(q_meas) is np.ndarray and q_meas.shape == (4,):
-            q0, q1, q2, q3 = q_meas.tolist()  # floats: numpy scalars are slow here
-        else:
-            q0, q1, q2, q3 = float(q_meas[0]), float(q_meas[1]), float(q_meas[2]), float(q_meas[3])
+        if type(t_s) is not float:
+            t_s = _float(t_s)
+        q0, q1, q2, q3 = _floats4(q_meas)  # floats: numpy scalars are slow here
         nq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         finite = math.isfinite(nq) and abs(nq - 1.0) < 1e-3
         if cov_rad2 is not None:
             if type(cov_rad2) is np.ndarray:  # floats once: 18 numpy element reads cost ~4 us
                 cov_rad2 = cov_rad2.tolist()
-            finite = finite and math.isfinite(float(cov_rad2[0][0] + cov_rad2[1][1]
-                                                    + cov_rad2[2][2]))
+            finite = finite and _spd3(cov_rad2)
         if (finite and frame == "inertial" and self._fast  # _precheck passes: in one call
                 and not self._st & (_NOT_INIT | _REINIT) and math.isfinite(t_s)
                 and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):
@@ -1553,7 +1588,7 @@ class Mekf:
             if r_ecef_m is None:
                 np.matmul(rot.T, self.r, out=self._r_ecef)
             else:
-                self._r_ecef[:] = r_ecef_m[0], r_ecef_m[1], r_ecef_m[2]
+                self._r_ecef[:] = _floats3(r_ecef_m)  # NaN if malformed: rejected below
             lat, lon, _ = frames.ecef_to_geodetic_scalar(self._r_ecef[0], self._r_ecef[1],
                                                          self._r_ecef[2])
             if not math.isfinite(lat + lon):
@@ -1621,6 +1656,9 @@ class Mekf:
         2-row innovation is ``E u_body`` and ``H = E [h x]`` on dalpha
         (``A_true u = A u + [(A u) x] dalpha``). Inputs are normalised here.
         """
+        if type(t_s) is not float:
+            t_s = _float(t_s)
+        sigma_rad = _float(sigma_rad)
         b0, b1, b2 = _floats3(u_body)
         r0, r1, r2 = _floats3(u_ref_eci)
         nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
@@ -1637,6 +1675,8 @@ class Mekf:
             self._core.vector_model(self.q, self._h[1], self.index["att"].start, self._y[1],
                                     self._r_meas[1], self._proj, sigma_rad * sigma_rad,
                                     b0, b1, b2, r0, r1, r2)
+            if not self._vector_in_front(b0 / nb, b1 / nb, b2 / nb):
+                return False
             return self._fuse(Meas.VECTOR, 2, t_s)
         u = self._u
         u[0], u[1], u[2] = r0 / nr, r1 / nr, r2 / nr
@@ -1664,7 +1704,22 @@ class Mekf:
         quat.skew(hp, out=self._fx)
         np.matmul(e, self._fx, out=h[:, self.index["att"]])
         _diag_fill(self._r_meas[1], sigma_rad * sigma_rad)
+        if not self._vector_in_front(ub0, ub1, ub2):
+            return False
         return self._fuse(Meas.VECTOR, 2, t_s)
+
+    def _vector_in_front(self, u0: float, u1: float, u2: float) -> bool:
+        """False (rejected GATE) when the measured unit vector is 90 deg or more from its
+        prediction ``h``. The tangent-plane innovation ``E u`` is ``sin`` of the angle
+        and cannot tell ``u`` from its mirror through the plane normal to ``h``: an
+        antiparallel vector would give a zero innovation and be fused as a perfect
+        match. ``h = e1 x e2`` (the basis rows of ``_proj``: ``e2 = h x e1``)."""
+        (a0, a1, a2), (c0, c1, c2) = self._proj.tolist()
+        h0, h1, h2 = a1 * c2 - a2 * c1, a2 * c0 - a0 * c2, a0 * c1 - a1 * c0
+        if h0 * u0 + h1 * u1 + h2 * u2 > 0.0:
+            return True
+        self._reject(Meas.VECTOR, Reject.GATE)
+        return False
 
     # ------------------------------------------------------------------ health
 
@@ -1680,10 +1735,11 @@ class Mekf:
         """
         qx, qy, qz, qw = self.q.tolist()
         nq = qx * qx + qy * qy + qz * qz + qw * qw
-        r0, r1, r2, v0, v1, v2 = self._xs[0:6].tolist()
+        # r, v and every estimated block (a NaN bias would otherwise only make each of its
+        # measurements rejected, and rejected attitudes or velocities never restart)
         state_ok = (math.isfinite(nq) and abs(nq - 1.0) < 1e-6
-                    and math.isfinite(r0 + r1 + r2) and math.isfinite(v0 + v1 + v2))
-        if not state_ok:
+                    and math.isfinite(float(self._xs.sum())))
+        if not state_ok or self._implausible_estimate():
             self._declare_divergence()
             return
         d = self._diag_view
@@ -1705,6 +1761,17 @@ class Mekf:
         self._pd_check_t = self.t_s
         if not self._cholesky_ok():
             self._declare_divergence()
+
+    def _implausible_estimate(self) -> bool:
+        """True when a sensor-error or measurement-bias estimate is beyond
+        ``_IMPLAUSIBLE_SIGMAS`` prior sigmas (a consistent estimate of a random
+        constant is never there; a finite but absurd value, e.g. a gyro bias of
+        1e3 rad/s, would otherwise gate every attitude out for good, and rejected
+        attitudes never restart the filter). The restart then resets it
+        (:meth:`_reinit_sensor_errors`). Allocation-free."""
+        np.abs(self._xs, out=self._plausible_buf)
+        np.greater(self._plausible_buf, self._plausible_lim, out=self._plausible_hit)
+        return bool(self._plausible_hit.any())
 
     def _cholesky_ok(self) -> bool:
         """Cholesky factorisation of P into a preallocated factor; False if not PD.
@@ -1768,49 +1835,80 @@ class Mekf:
         """While re-initialising, take position / velocity / attitude directly.
 
         Position and velocity arrive in ECEF and are rotated to GCRF with the
-        Earth orientation of their measurement time; the attitude is taken as
-        given (inertial). Once all three are in, position and velocity, valid
-        at their measurement times, are carried to the filter time with the
-        acceleration ``a = A(q)^T f + g(r)`` of the last corrected specific force
-        in the new attitude (right in orbit, f ~ 0, and on the ground, f = -g:
-        60 ms of receiver latency is ~460 m in LEO, beyond the 4 m prior); P is
-        reset to P0, non-finite sensor-error estimates are reset to nominal, and
-        the filter resumes. Returns True when the measurement was consumed.
+        Earth orientation of their measurement time and held, with that time,
+        apart from the state (the strapdown keeps integrating the old state
+        until the restart, and a value written into it would be carried twice);
+        the attitude is taken as given (inertial) into the state, where the
+        strapdown carries it with the gyro from then on. Once all three are in,
+        position and velocity are carried from their measurement times to the
+        filter time (:meth:`_reinit_carry`), P is reset to P0, implausible
+        sensor-error estimates are reset to nominal (:meth:`_reinit_sensor_errors`),
+        and the filter resumes. Returns True when the measurement was consumed.
         """
         if not (self._st & _REINIT):
             return False
         rot = self.eo.ecef_to_gcrf
         if which == 0:
             self._r_ecef[0], self._r_ecef[1], self._r_ecef[2] = value[0], value[1], value[2]
-            np.matmul(rot, self._r_ecef, out=self.r)
+            np.matmul(rot, self._r_ecef, out=self._reinit_r)
         elif which == 1:
             if not self._reinit_have[0]:
                 return True  # need the position first (omega x r)
             self._v_ecef[0], self._v_ecef[1], self._v_ecef[2] = value[0], value[1], value[2]
-            np.matmul(rot, self._v_ecef, out=self.v)
-            w, r = self._omega_e, self.r
-            self.v[0] += w[1] * r[2] - w[2] * r[1]
-            self.v[1] += w[2] * r[0] - w[0] * r[2]
-            self.v[2] += w[0] * r[1] - w[1] * r[0]
+            v = self._reinit_v
+            np.matmul(rot, self._v_ecef, out=v)
+            w, r = self._omega_e, self._reinit_r
+            v[0] += w[1] * r[2] - w[2] * r[1]
+            v[1] += w[2] * r[0] - w[0] * r[2]
+            v[2] += w[0] * r[1] - w[1] * r[0]
         else:
             self.q[:] = value
             quat.normalize(self.q, out=self.q)
         self._reinit_have[which] = True
         self._reinit_t[which] = t_meas
         if self._reinit_have[0] and self._reinit_have[1] and self._reinit_have[2]:
+            self.r[:] = self._reinit_r
+            self.v[:] = self._reinit_v
             self._reinit_carry()
-            for arr in self._nominal.values():
-                if not np.all(np.isfinite(arr)):
-                    arr.fill(0.0)
-            self._refresh_imu_correction()
+            self._reinit_sensor_errors()
             self._reset_covariance()
             self._have_prev = False
             self.counters["reinitializations"] += 1
             self._st &= ~(_REINIT | _DIVERGED | _NOT_INIT)
         return True
 
+    def _reinit_sensor_errors(self) -> None:
+        """At a restart, reset the sensor-error and measurement-bias estimates that cannot
+        be right; keep the others (they carry what the filter had learnt).
+
+        Reset to nominal (zero): a block with a non-finite element or an element
+        beyond ``_REINIT_PLAUSIBLE_SIGMAS`` prior sigmas (a consistent estimate of
+        a random constant is that far out with probability < 1e-6; an upset or a
+        divergence that leaves it there would otherwise outlive every restart).
+        If the IMU correction ``K^-1`` is still singular, every IMU error block is
+        reset. Each reset block is counted in ``counters["reinit_sensor_resets"]``.
+        """
+        for name, arr in self._nominal.items():
+            sl = self.index.get(name)
+            bad = not np.all(np.isfinite(arr))
+            if not bad and sl is not None:
+                lim = _REINIT_PLAUSIBLE_SIGMAS * np.sqrt(self.P0_diag[sl])
+                bad = bool(np.any((np.abs(arr) > lim) & (lim > 0.0)))
+            if bad:
+                arr.fill(0.0)
+                self.counters["reinit_sensor_resets"] += 1
+        if self._refresh_imu_correction(declare=False):
+            return
+        for name in ("s_a", "gamma_a", "s_g", "gamma_g"):
+            arr = self._nominal.get(name)
+            if arr is not None and np.any(arr != 0.0):
+                arr.fill(0.0)
+                self.counters["reinit_sensor_resets"] += 1
+        self._refresh_imu_correction()  # K = I now: regular
+
     def _reinit_carry(self) -> None:
-        """Carry the re-initialisation position/velocity from their times to the filter time."""
+        """Carry the re-initialisation position/velocity from their measurement times to
+        the filter time (``r``, ``v`` hold the taken values when this runs)."""
         lag_r = self.t_s - self._reinit_t[0]
         lag_v = self.t_s - self._reinit_t[1]
         if not (math.isfinite(lag_r) and math.isfinite(lag_v)) or lag_r <= 0.0 and lag_v <= 0.0:
@@ -1879,7 +1977,10 @@ class Mekf:
         self.t_s = float(st["t_s"])
         self._st = int(MekfStatus(int(st["status"])))
         self._have_prev = bool(st["have_prev"])
-        self._reinit_have[:] = [bool(x) for x in st["reinit_have"]]
+        # a restart in progress collects its three measurements again: the values taken
+        # before the checkpoint are not part of it (``reinit_have`` is kept in the dict
+        # for the checkpoint format)
+        self._reinit_have[:] = [False, False, False]
         self._acc_pending = False
         self._refresh_imu_correction()
         self._earth_t = math.nan
@@ -1984,14 +2085,72 @@ _EYE3.flags.writeable = False
 
 
 def _floats3(x) -> tuple[float, float, float]:
-    """The first three elements as Python floats.
+    """The three elements of a 3-vector as Python floats; NaNs for anything else.
 
     numpy scalars make the scalar hot-path code several times slower than
-    floats; one ``tolist`` converts an array in a single call.
+    floats; one ``tolist`` converts an array in a single call. A sequence of
+    another length, a non-numeric element or a non-sequence gives
+    ``(nan, nan, nan)``, which every caller rejects as INVALID input (the
+    public methods never raise on bad input).
     """
-    if type(x) is np.ndarray and x.shape == (3,):
+    if type(x) is np.ndarray and x.shape == (3,) and x.dtype.kind in "fiu":
         return x.tolist()
-    return float(x[0]), float(x[1]), float(x[2])
+    return _floats_checked(x, 3)
+
+
+def _floats4(x) -> tuple[float, float, float, float]:
+    """As :func:`_floats3` for a 4-vector (a quaternion)."""
+    if type(x) is np.ndarray and x.shape == (4,) and x.dtype.kind in "fiu":
+        return x.tolist()
+    return _floats_checked(x, 4)
+
+
+def _floats_checked(x, n: int) -> tuple:
+    """The ``n`` elements of a non-array sequence as floats, or ``n`` NaNs (another
+    length or shape, complex / object / text elements, not a sequence)."""
+    if type(x) is not np.ndarray:
+        try:
+            if len(x) == n:
+                return tuple(_float(x[i]) for i in range(n))
+        except (TypeError, KeyError, IndexError):
+            pass
+    return (math.nan,) * n
+
+
+def _float(x) -> float:
+    """A time or a sigma as a float; NaN when it is not a real number (None, text, a
+    bool, an array: rejected as INVALID)."""
+    if type(x) is float:
+        return x
+    if isinstance(x, numbers.Real) and not isinstance(x, bool):
+        return float(x)
+    return math.nan
+
+
+def _variance(sigma) -> float:
+    """``sigma^2`` of a positive sigma, NaN for anything else (a negative sigma is not
+    a sigma: rejected as INVALID, not squared)."""
+    s = _float(sigma)
+    return s * s if s > 0.0 else math.nan
+
+
+def _spd3(c) -> bool:
+    """True when ``c`` is a 3 x 3 nested sequence of finite numbers whose symmetric part
+    is positive definite (Sylvester's criterion on the leading minors, as
+    :func:`flight.mekf_kernels.inverse_spd`). A measurement covariance that is not
+    would make the Joseph form produce an indefinite P."""
+    try:
+        if len(c) != 3 or len(c[0]) != 3 or len(c[1]) != 3 or len(c[2]) != 3:
+            return False
+        a, d, f = float(c[0][0]), float(c[1][1]), float(c[2][2])
+        b = 0.5 * (float(c[0][1]) + float(c[1][0]))
+        e = 0.5 * (float(c[1][2]) + float(c[2][1]))
+        g = 0.5 * (float(c[0][2]) + float(c[2][0]))
+    except (TypeError, ValueError, IndexError):
+        return False
+    det = a * (d * f - e * e) - b * (b * f - e * g) + g * (b * e - d * g)
+    return (math.isfinite(a + b + d + e + f + g) and a > 0.0 and a * d - b * b > 0.0
+            and det > 0.0 and math.isfinite(det))
 
 
 def _diag_fill(a: np.ndarray, value: float) -> None:

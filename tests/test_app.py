@@ -736,9 +736,11 @@ def test_app_state_upset_is_detected_and_the_filter_reinitialises(tmp_path, targ
 
 def test_app_in_frame_upset_is_caught_by_the_invariants(tmp_path):
     """An upset inside a frame (after the check, before the seal) escapes the seal: the
-    invariants, run at guard.invariants_hz, catch it within their period. An exponent flip
-    of a bias stays finite (the filter's own NaN checks do not see it): 1e3 m/s^2 is
-    ~12 000 prior sigmas (0.08 m/s^2, mission spec Table 1)."""
+    invariants catch it within their period. An exponent flip of a bias stays finite:
+    1e3 m/s^2 is ~12 000 prior sigmas (0.08 m/s^2, mission spec Table 1). Two layers run
+    that plausibility check at 10 Hz, the App's guard (guard.invariants_hz) and the
+    filter's own invariant check (Mekf._implausible_estimate); whichever runs first
+    restarts the filter, and the restart resets the implausible estimate."""
     app = running_app(tmp_path, seconds=4.0)
     real = app.task_checkpoint
     hit = {"done": False}
@@ -754,7 +756,9 @@ def test_app_in_frame_upset_is_caught_by_the_invariants(tmp_path):
     frames = round(app.cfg["executive"]["frame_rate_hz"] / app.cfg["guard"]["invariants_hz"])
     step_s(app, 1.0)
     assert hit["done"]
-    assert app.guard.detections["IMPLAUSIBLE"] == 1 and app.counters["upset_reinits"] == 1
+    by_guard = app.guard.detections["IMPLAUSIBLE"]
+    by_filter = mk.counters["divergences"]
+    assert by_guard + by_filter == 1 and app.counters["upset_reinits"] == by_guard
     assert app.guard.detections["STATE_SEAL"] == 0 and frames == 10
     step_s(app, 3.0)
     assert app.filter_healthy() and abs(mk.sensor_error("b_a")[1]) < 10 * 0.08
