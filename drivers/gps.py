@@ -28,6 +28,12 @@ Date: from RMC (status A only: receivers without a fix send a default date)
 or ZDA in the epoch; otherwise the last known date is carried forward,
 advanced by one day when the time of day wraps past midnight.
 
+Assembly never jams the stream: should building an epoch's fix raise (a record
+the decoder should have refused, e.g. one pushed by hand with a date that
+cannot be carried forward), that epoch is dropped, counted in
+:attr:`GpsReceiver.assembly_errors` (last message in ``last_assembly_error``),
+the carried date is forgotten, and the next epochs assemble normally.
+
 Combination rules (when several sentences give the same quantity)
 ------------------------------------------------------------------
 * Position: GGA (quality > 0), else GNS (mode not all "N"), else RMC (status
@@ -289,7 +295,8 @@ class GpsReceiver:
 
     ``feed(chunk)`` returns the fixes completed by the chunk; ``flush()`` ends
     the current burst. ``counters`` is the reader's :class:`NmeaCounters`;
-    ``fixes``, ``late_sentences`` and ``untimed_epochs`` are the assembler's.
+    ``fixes``, ``late_sentences``, ``untimed_epochs``, ``inconsistent`` and
+    ``assembly_errors`` are the assembler's.
     """
 
     def __init__(self, talkers=DEFAULT_TALKERS, require_checksum: bool = False,
@@ -300,6 +307,8 @@ class GpsReceiver:
         self.fixes = 0
         self.late_sentences = 0
         self.untimed_epochs = 0
+        self.assembly_errors = 0  # epochs dropped because building the fix raised
+        self.last_assembly_error = ""
         self.inconsistent = {k: 0 for k in INCONSISTENT_REASONS}
         self._reason = None  # why the epoch being assembled is implausible
         self._prev = None  # (tod_ms, lat_rad, lon_rad, radius_m, speed) last emitted epoch
@@ -409,7 +418,16 @@ class GpsReceiver:
     def _emit(self) -> GpsFix | None:
         """Assemble the open epoch and close it; None when it is implausible (counted)."""
         self._reason = None
-        fix = self._assemble()
+        try:
+            fix = self._assemble()
+        except Exception as exc:  # noqa: BLE001 - one bad epoch must not jam the stream
+            self.assembly_errors += 1
+            self.last_assembly_error = f"{type(exc).__name__}: {exc}"[:200]
+            self._date = None  # the date state may be what failed: relearn it
+            self._date_tod_ms = -1
+            self._emitted_tod = self._tod
+            self._clear_epoch()
+            return None
         self._emitted_tod = self._tod
         self._clear_epoch()
         if self._reason is not None:
@@ -793,7 +811,8 @@ def _summary(rx: GpsReceiver) -> dict:
             "unknown_talker": c.unknown_talker, "no_checksum": c.no_checksum,
             "malformed": c.malformed, "overlong": c.overlong, "garbage_bytes": c.garbage_bytes,
             "fixes": rx.fixes, "late_sentences": rx.late_sentences,
-            "untimed_epochs": rx.untimed_epochs, "reasons": dict(c.reasons)}
+            "untimed_epochs": rx.untimed_epochs, "assembly_errors": rx.assembly_errors,
+            "inconsistent": dict(rx.inconsistent), "reasons": dict(c.reasons)}
 
 
 def _print_fixes(fixes, as_json: bool, out) -> None:

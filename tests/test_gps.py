@@ -382,6 +382,27 @@ def test_date_carried_over_midnight_and_zda_date():
     assert ls.time_utc == "2016-12-31T23:59:60.500Z"
 
 
+def test_an_epoch_whose_assembly_raises_is_dropped_counted_and_later_epochs_assemble():
+    from drivers.nmea import ZDA, parse_sentence
+    rx = GpsReceiver()
+    # A record the decoder would refuse, pushed directly: its date cannot be carried
+    # past midnight (datetime.date has no year 10000).
+    assert rx.push(ZDA("GP", 86_399_000, (9999, 12, 31), 0, 0, True)) is None
+    gga = "GPGGA,{}.00,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,"
+    f0 = rx.push(parse_sentence(_cs(gga.format("000000"))))  # closes the 9999 epoch
+    assert f0 is not None and f0.time_utc == "9999-12-31T23:59:59.000Z"
+    assert rx.flush() is None  # the 00:00:00 epoch: carrying the date raises inside
+    assert rx.assembly_errors == 1 and "OverflowError" in rx.last_assembly_error
+    # Not jammed: the next epochs assemble, the bad date is forgotten, RMC gives a new one.
+    f1 = rx.push(parse_sentence(_cs(gga.format("000001"))))
+    assert f1 is None and rx.flush().date_ymd is None
+    fixes = rx.feed(_stream("GPRMC,000002.00,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A",
+                            gga.format("000002")))
+    fixes = [f for f in fixes + [rx.flush()] if f is not None]
+    assert [f.time_utc for f in fixes] == ["2025-06-01T00:00:02.000Z"]
+    assert rx.assembly_errors == 1
+
+
 def test_no_checksum_flagged_and_untimed_epochs_counted():
     s = (_epoch("131519")[1]).encode()
     fixes, rx = _run(b"$" + s + b"\r\n")
