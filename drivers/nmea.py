@@ -39,6 +39,18 @@ Framing rules (documented choices)
   ``malformed`` with a reason ``"TYPE: what"`` in :attr:`NmeaCounters.reasons`.
   Missing *trailing* optional fields (older NMEA versions) are not an error;
   empty numeric fields decode to NaN (floats) or -1 (counts).
+* Implausible values are malformed too (a corruption that passed the 8-bit
+  checksum, or a receiver bug; the sentence is dropped and counted with the
+  field's name as the reason, never used): numbers that are not finite
+  (``nan``, ``inf``: Python's ``float`` accepts them, no receiver sends them);
+  negative DOPs, speeds, accuracies and sigmas; speeds beyond
+  :data:`SPEED_MAX_M_S`; a track outside [0, 360] deg; a
+  GSA fix mode other than 1..3; heights outside [:data:`ALT_MIN_M`,
+  :data:`ALT_MAX_M`] and geoid separations beyond :data:`GEOID_SEP_MAX_M`;
+  time fields that are not strictly ``hhmmss[.frac]`` digits (``000000.5e3``
+  is rejected, not read as 00:05:00), and second 60 except at 23:59:60 (the
+  only minute a leap second is inserted in UTC); ZDA years outside
+  :data:`YEAR_MIN`..:data:`YEAR_MAX`.
 """
 
 from __future__ import annotations
@@ -50,7 +62,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = [
-    "MAX_SENTENCE_BYTES", "DEFAULT_TALKERS", "SENTENCE_TYPES", "KNOT_M_S", "KMH_M_S",
+    "MAX_SENTENCE_BYTES", "ALT_MIN_M", "ALT_MAX_M", "GEOID_SEP_MAX_M", "YEAR_MIN", "YEAR_MAX",
+    "SPEED_MAX_M_S", "DEFAULT_TALKERS", "SENTENCE_TYPES", "KNOT_M_S", "KMH_M_S",
     "NmeaCounters", "NmeaReader", "nmea_checksum", "parse_sentence",
     "GGA", "RMC", "VTG", "GSA", "GSV", "ZDA", "GNS", "GST", "GLL", "PUBX00", "Satellite",
 ]
@@ -63,6 +76,24 @@ DEFAULT_TALKERS = ("GP", "GN", "GL", "GA", "GB", "BD", "QZ")
 KNOT_M_S = 1852.0 / 3600.0
 #: 1 km/h in m/s.
 KMH_M_S = 1000.0 / 3600.0
+#: Plausible height (MSL or above the ellipsoid), metres. The lowest land surface
+#: (Dead Sea shore, -430 m MSL) and the geoid's deepest undulation (-106 m) are far
+#: above -1000 m; 1e8 m (100 000 km, beyond geostationary orbit) is far above any
+#: orbit this vehicle flies, while ~1e300 from a corrupted field would otherwise put
+#: an ECEF position at infinity.
+ALT_MIN_M = -1000.0
+ALT_MAX_M = 1.0e8
+#: Plausible geoid separation magnitude, metres (EGM96/EGM2008 undulations lie within
+#: -107..+86 m; the margin covers other datums).
+GEOID_SEP_MAX_M = 1000.0
+#: Years a GPS receiver can mean: GPS time starts 1980-01-06; 2199 leaves a wide
+#: margin after the 2-digit RMC century rule (19xx for 80..99) while keeping the date
+#: arithmetic (carrying a date past midnight) far from ``datetime``'s year 9999.
+YEAR_MIN = 1980
+YEAR_MAX = 2199
+#: Plausible speed magnitude (horizontal or vertical), m/s: an orbit's speed relative
+#: to the rotating Earth stays below ~8 km/s in LEO and the escape speed is 11.2 km/s.
+SPEED_MAX_M_S = 20_000.0
 
 _NAN = math.nan
 # feed() checksums the lines of a buffer with one prefix-XOR numpy pass when it holds
@@ -252,9 +283,10 @@ class GSV(NamedTuple):
 
 def _float_or_nan(f: bytes) -> float:
     try:
-        return float(f) if f else _NAN
+        x = float(f) if f else _NAN
     except ValueError:
         return _NAN
+    return x if x - x == 0.0 else _NAN
 
 
 def _int_or(f: bytes, default: int) -> int:
@@ -262,6 +294,66 @@ def _int_or(f: bytes, default: int) -> int:
         return int(f)
     except ValueError:
         return default
+
+
+def _num(f: bytes, name: str) -> float:
+    """A finite number; NaN when empty; ValueError(name) for ``nan``/``inf``."""
+    if not f:
+        return _NAN
+    x = float(f)
+    if x - x != 0.0:  # inf - inf and nan - nan are nan
+        raise ValueError(name)
+    return x
+
+
+def _nonneg(f: bytes, name: str) -> float:
+    """A finite number >= 0 (DOP, speed, accuracy, sigma); NaN when empty."""
+    if not f:
+        return _NAN
+    x = float(f)
+    if not 0.0 <= x < math.inf:  # also false for nan
+        raise ValueError(name)
+    return x
+
+
+def _speed(f: bytes, scale: float, lo: float = 0.0) -> float:
+    """A speed field times ``scale`` (to m/s) in [lo, SPEED_MAX_M_S]; NaN when empty."""
+    if not f:
+        return _NAN
+    x = float(f) * scale
+    if not lo <= x <= SPEED_MAX_M_S:
+        raise ValueError("speed")
+    return x
+
+
+def _alt(f: bytes) -> float:
+    """A height in [ALT_MIN_M, ALT_MAX_M] (module docstring); NaN when empty."""
+    if not f:
+        return _NAN
+    x = float(f)
+    if not ALT_MIN_M <= x <= ALT_MAX_M:
+        raise ValueError("altitude")
+    return x
+
+
+def _sep(f: bytes) -> float:
+    """A geoid separation within +-GEOID_SEP_MAX_M; NaN when empty."""
+    if not f:
+        return _NAN
+    x = float(f)
+    if not -GEOID_SEP_MAX_M <= x <= GEOID_SEP_MAX_M:
+        raise ValueError("geoid separation")
+    return x
+
+
+def _track(f: bytes, name: str = "track") -> float:
+    """A course in [0, 360] degrees; NaN when empty."""
+    if not f:
+        return _NAN
+    x = float(f)
+    if not 0.0 <= x <= 360.0:
+        raise ValueError(name)
+    return x
 
 
 class ZDA(NamedTuple):
@@ -362,14 +454,18 @@ def _tod(f: bytes) -> int:
 def _tod_parse(f: bytes) -> int:
     if not f:
         return -1
-    if not f[:6].isdigit() or (len(f) > 6 and f[6] != 0x2E):
+    # Strictly hhmmss[.frac] ASCII digits: float() alone would accept exponents
+    # ("000000.5e3"), underscores and spaces.
+    if not f[:6].isdigit() or (len(f) > 6 and (f[6] != 0x2E or not (
+            len(f) == 7 or f[7:].isdigit()))):
         raise ValueError("time")
     x = float(f)
     i = int(x)
     hh = i // 10000
     mm = i // 100 % 100
     ms = round((x - (i - i % 100)) * 1000.0)  # seconds part, exact to the millisecond
-    if hh > 23 or mm > 59 or ms >= 61000:
+    # Second 60 exists only at 23:59:60 (a leap second is inserted at the end of a UTC day).
+    if hh > 23 or mm > 59 or ms >= 61000 or (ms >= 60000 and (hh != 23 or mm != 59)):
         raise ValueError("time")
     return hh * 3600000 + mm * 60000 + ms
 
@@ -448,9 +544,9 @@ def _gga(f, t, ok):
     n = f[7]
     return _new(GGA, (t, _tod(f[1]), _lat(f[2], f[3]), _lon(f[4], f[5]),
                int(q) if q else -1, int(n) if n else -1,
-               float(f[8]) if f[8] else _NAN, float(f[9]) if f[9] else _NAN,
-               float(f[11]) if len(f) > 11 and f[11] else _NAN,
-               float(f[13]) if len(f) > 13 and f[13] else _NAN, ok))
+               _nonneg(f[8], "hdop"), _alt(f[9]),
+               _sep(f[11]) if len(f) > 11 else _NAN,
+               _nonneg(f[13], "dgps age") if len(f) > 13 else _NAN, ok))
 
 
 def _rmc(f, t, ok):
@@ -463,14 +559,14 @@ def _rmc(f, t, ok):
     tr = f[8]
     mv = _get(f, 10)
     if mv:
-        mvv = float(mv)
+        mvv = _num(mv, "magnetic variation")  # some receivers send 999.9 for unknown
         mvd = _get(f, 11)
         if mvd == b"W":
             mvv = -mvv
     else:
         mvv = _NAN
     return _new(RMC, (t, _tod(f[1]), st == b"A", _lat(f[3], f[4]), _lon(f[5], f[6]),
-               float(sp) * KNOT_M_S if sp else _NAN, float(tr) if tr else _NAN,
+               _speed(sp, KNOT_M_S), _track(tr),
                _date6(f[9]), mvv, _get(f, 12).decode("ascii", "replace"), ok))
 
 
@@ -485,12 +581,12 @@ def _vtg(f, t, ok):
     else:
         raise ValueError("too few fields")
     if kn:
-        sp = float(kn) * KNOT_M_S
+        sp = _speed(kn, KNOT_M_S)
     elif kh:
-        sp = float(kh) * KMH_M_S
+        sp = _speed(kh, KMH_M_S)
     else:
         sp = _NAN
-    return _new(VTG, (t, float(tr) if tr else _NAN, float(tm) if tm else _NAN, sp, mode, ok))
+    return _new(VTG, (t, _track(tr), _track(tm), sp, mode, ok))
 
 
 def _gsa(f, t, ok):
@@ -498,10 +594,13 @@ def _gsa(f, t, ok):
     if n < 18:
         raise ValueError("too few fields")
     m = f[2]
+    mode = int(m) if m else -1
+    if m and not 1 <= mode <= 3:
+        raise ValueError("fix mode")
     sid = f[18] if n > 18 else b""
-    return _new(GSA, (t, f[1].decode("ascii", "replace"), int(m) if m else -1, tuple(f[3:15]),
-               float(f[15]) if f[15] else _NAN, float(f[16]) if f[16] else _NAN,
-               float(f[17]) if f[17] else _NAN, int(sid, 16) if sid else -1, ok))
+    return _new(GSA, (t, f[1].decode("ascii", "replace"), mode, tuple(f[3:15]),
+               _nonneg(f[15], "pdop"), _nonneg(f[16], "hdop"),
+               _nonneg(f[17], "vdop"), int(sid, 16) if sid else -1, ok))
 
 
 def _gsv(f, t, ok):
@@ -528,7 +627,8 @@ def _zda(f, t, ok):
         if not (d.isdigit() and m.isdigit() and y.isdigit()):
             raise ValueError("date")
         dd, mo, yy = int(d), int(m), int(y)
-        if not (len(y) == 4 and 1 <= mo <= 12 and 1 <= dd <= calendar.monthrange(yy, mo)[1]):
+        if not (len(y) == 4 and YEAR_MIN <= yy <= YEAR_MAX and 1 <= mo <= 12
+                and 1 <= dd <= calendar.monthrange(yy, mo)[1]):
             raise ValueError("date")
         date = (yy, mo, dd)
     else:
@@ -544,15 +644,17 @@ def _gns(f, t, ok):
     n = f[7]
     return _new(GNS, (t, _tod(f[1]), _lat(f[2], f[3]), _lon(f[4], f[5]),
                f[6].decode("ascii", "replace"), int(n) if n else -1,
-               float(f[8]) if f[8] else _NAN, float(f[9]) if f[9] else _NAN,
-               float(f[10]) if len(f) > 10 and f[10] else _NAN,
-               float(f[11]) if len(f) > 11 and f[11] else _NAN, ok))
+               _nonneg(f[8], "hdop"), _alt(f[9]),
+               _sep(f[10]) if len(f) > 10 else _NAN,
+               _nonneg(f[11], "dgps age") if len(f) > 11 else _NAN, ok))
 
 
 def _gst(f, t, ok):
     if len(f) < 9:
         raise ValueError("too few fields")
-    v = [float(x) if x else _NAN for x in f[2:9]]
+    # rms, semi-major, semi-minor, orientation (an angle, may be negative), 3 sigmas
+    v = [_num(x, "orientation") if i == 3 else _nonneg(x, "sigma")
+         for i, x in enumerate(f[2:9])]
     return _new(GST, (t, _tod(f[1]), v[0], v[1], v[2], v[3], v[4], v[5], v[6], ok))
 
 
@@ -567,11 +669,14 @@ def _gll(f, t, ok):
 def _pubx00(f, t, ok):
     if len(f) < 19:
         raise ValueError("too few fields")
-    v = [float(x) if x else _NAN for x in f[9:18]]
-    sp = v[2] * KMH_M_S
+    # hAcc vAcc SOG COG vVel diffAge HDOP VDOP TDOP
+    v = [_nonneg(f[9], "h_acc"), _nonneg(f[10], "v_acc"), _speed(f[11], KMH_M_S),
+         _track(f[12]), _speed(f[13], 1.0, -SPEED_MAX_M_S), _nonneg(f[14], "diff age"),
+         _nonneg(f[15], "hdop"), _nonneg(f[16], "vdop"), _nonneg(f[17], "tdop")]
+    sp = v[2]
     n = f[18]
     return _new(PUBX00, (_tod(f[2]), _lat(f[3], f[4]), _lon(f[5], f[6]),
-                  float(f[7]) if f[7] else _NAN, f[8].decode("ascii", "replace"),
+                  _alt(f[7]), f[8].decode("ascii", "replace"),
                   v[0], v[1], sp, v[3], v[4], v[5], v[6], v[7], v[8], int(n) if n else -1, ok))
 
 

@@ -382,6 +382,18 @@ def test_date_carried_over_midnight_and_zda_date():
     assert ls.time_utc == "2016-12-31T23:59:60.500Z"
 
 
+def test_zda_year_no_receiver_can_mean_is_malformed_and_does_not_jam():
+    # Year 9999: carrying 9999-12-31 past midnight would overflow datetime.date.
+    gga = "GPGGA,{}.00,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,"
+    data = _stream("GPZDA,235959.00,31,12,9999,00,00", gga.format("235959"),
+                   gga.format("000000"), gga.format("000001"))
+    fixes, rx = _run(data)
+    assert rx.counters.reasons.get("ZDA: date") == 1 and rx.counters.malformed == 1
+    assert [f.tod_ms for f in fixes] == [86_399_000, 0, 1000]
+    assert all(f.date_ymd is None and not f.flags & FixFlags.DATE for f in fixes)
+    assert rx.assembly_errors == 0
+
+
 def test_an_epoch_whose_assembly_raises_is_dropped_counted_and_later_epochs_assemble():
     from drivers.nmea import ZDA, parse_sentence
     rx = GpsReceiver()
@@ -401,6 +413,27 @@ def test_an_epoch_whose_assembly_raises_is_dropped_counted_and_later_epochs_asse
     fixes = [f for f in fixes + [rx.flush()] if f is not None]
     assert [f.time_utc for f in fixes] == ["2025-06-01T00:00:02.000Z"]
     assert rx.assembly_errors == 1
+
+
+def test_implausible_fields_never_reach_the_fix():
+    rmc = "GPRMC,120000.00,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A"
+    gga = "GPGGA,120000.00,4807.038,N,01131.000,E,1,08,{},{},M,46.9,M,,"
+    # Negative HDOP / a 1e300 m altitude: the GGA is dropped (counted), so the fix (from
+    # the RMC) has no DOP and no height, hence no ECEF position.
+    for hdop, alt in (("-5", "545.4"), ("0.9", "1e300"), ("nan", "545.4")):
+        (f,), rx = _run(_stream(gga.format(hdop, alt), rmc))
+        assert rx.counters.malformed == 1
+        assert not f.flags & (FixFlags.DOP | FixFlags.ALT_HAE | FixFlags.ECEF), f.flags
+        assert np.isnan(f.r_ecef_m).all() and math.isnan(f.hdop)
+    # Negative speed, a 500 deg track: the RMC is dropped, no SPEED/TRACK from it.
+    for sp, tr in (("-50.0", "0.0"), ("5.0", "500")):
+        fixes, rx = _run(_stream(gga.format("0.9", "545.4"),
+                                 f"GPRMC,120000.00,A,4807.038,N,01131.000,E,{sp},{tr},010625,,,A"))
+        (f,) = fixes
+        assert rx.counters.malformed == 1 and not f.flags & (FixFlags.SPEED | FixFlags.TRACK)
+    # 00:00:60 is not a time (no leap second at the end of minute 0): no fix at all.
+    fixes, rx = _run(_stream("GPRMC,000060.00,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A"))
+    assert fixes == [] and rx.counters.reasons == {"RMC: time": 1}
 
 
 def test_no_checksum_flagged_and_untimed_epochs_counted():

@@ -142,6 +142,28 @@ def test_unknown_type_and_unknown_talker_counted():
     (b"$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,231394,003.1,W", "RMC: date"),
     (b"$GPRMC,123519,A,8960.000,N,01131.000,E,022.4,084.4,230394,003.1,W", "RMC: latitude"),
     (b"$GPGSV,2,1,08,01,40,083", "GSV: satellite block"),
+    # Implausible values that pass the checksum: dropped and counted, never used.
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,-5,545.4,M,46.9,M,,", "GGA: hdop"),
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,nan,545.4,M,46.9,M,,", "GGA: hdop"),
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,1e300,M,46.9,M,,", "GGA: altitude"),
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,-1500.0,M,46.9,M,,", "GGA: altitude"),
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,inf,M,46.9,M,,", "GGA: altitude"),
+    (b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,4e5,M,,", "GGA: geoid separation"),
+    (b"$GPRMC,123519,A,4807.038,N,01131.000,E,-50.0,084.4,230394,003.1,W", "RMC: speed"),
+    (b"$GPRMC,123519,A,4807.038,N,01131.000,E,1e300,084.4,230394,003.1,W", "RMC: speed"),
+    (b"$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,500,230394,003.1,W", "RMC: track"),
+    (b"$GPRMC,123519,A,4807.038,N,01131.000,E,022.4,nan,230394,003.1,W", "RMC: track"),
+    (b"$GPVTG,084.4,T,077.8,M,inf,N,041.5,K,A", "VTG: speed"),
+    (b"$GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,-1.3,2.1", "GSA: hdop"),
+    (b"$GPGSA,A,7,04,05,,09,12,,,24,,,,,2.5,1.3,2.1", "GSA: fix mode"),
+    # Second 60 only at 23:59:60 (leap second); time strictly hhmmss[.frac] digits.
+    (b"$GPRMC,000060.00,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A", "RMC: time"),
+    (b"$GPRMC,120060.50,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A", "RMC: time"),
+    (b"$GPRMC,000000.5e3,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A", "RMC: time"),
+    (b"$GPRMC,000000.-5,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A", "RMC: time"),
+    # A year no GPS receiver can mean (its date would overflow when carried).
+    (b"$GPZDA,235959.00,31,12,9999,00,00", "ZDA: date"),
+    (b"$GPZDA,120000.00,01,06,1979,00,00", "ZDA: date"),
 ])
 def test_malformed_fields_counted_with_reason(line, reason):
     r = NmeaReader()
@@ -151,6 +173,22 @@ def test_malformed_fields_counted_with_reason(line, reason):
     assert any(k.startswith(reason) for k in r.counters.reasons), r.counters.reasons
     with pytest.raises(ValueError, match=reason.split(":")[0]):
         parse_sentence(line)
+
+
+def test_plausibility_bounds_keep_legitimate_edge_values():
+    """The bounds reject garbage, not real values at the edges of the range."""
+    def one(body: bytes):
+        return parse_sentence(b"$" + body + b"*" + f"{_xor(body):02X}".encode())
+    # Leap second 23:59:60.5 (IERS Bulletin C 52, end of 2016); 2199 the last year kept.
+    z = one(b"GPZDA,235960.50,31,12,2199,00,00")
+    assert z.tod_ms == 86_400_000 + 500 and z.date_ymd == (2199, 12, 31)
+    # Dead Sea shore (-430 m MSL, geoid -106 m is the deepest), a 360 deg track, zero
+    # speed and HDOP, a 7.6 km/s orbital ground speed (14 774 kn).
+    g = one(b"GPGGA,120000.00,3130.000,N,03530.000,E,1,08,0.0,-430.0,M,-106.0,M,,")
+    assert (g.alt_msl_m, g.geoid_sep_m, g.hdop) == (-430.0, -106.0, 0.0)
+    r = one(b"GPRMC,120000.00,A,4807.038,N,01131.000,E,14774.0,360.0,010625,,,A")
+    assert r.track_deg == 360.0 and abs(r.speed_m_s - 14774.0 * 1852.0 / 3600.0) < 1e-9
+    assert one(b"GPRMC,120000.,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A").tod_ms == 43_200_000
 
 
 # ------------------------------------------------------------------ pynmea2 cross-check
