@@ -100,7 +100,11 @@ def _coerce(value: Any, kind: type, source: str, key: str, unit: str) -> Any:
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(source, key, f"expected a number{u}, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # a TOML integer beyond the float range (~1.8e308)
+            raise ConfigError(source, key, f"out of range: an integer of {value.bit_length()} "
+                              f"bits does not fit a float{u}") from None
         if not math.isfinite(value):
             raise ConfigError(source, key, f"must be finite, got {value!r}")
         return value
@@ -187,8 +191,12 @@ def load(path: str | Path, schema: Mapping[str, Any], base: Mapping[str, Any] | 
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(source, "<file>", "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:  # a directory, no permission, I/O, not UTF-8
+        raise ConfigError(source, "<file>", f"cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, "<syntax>", f"not valid TOML: {exc}") from None
+    except ValueError as exc:  # tomllib's int() refuses integers over 4300 digits
+        raise ConfigError(source, "<syntax>", f"not readable TOML: {exc}") from None
     if base is not None:
         raw = merge(base, raw)
     return validate(raw, schema, source)

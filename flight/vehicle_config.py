@@ -238,4 +238,6 @@ def load(path: str | Path, imu_chip_schemas: Mapping[str, Mapping[str, Any]],
         raise ConfigError(str(p), "<file>", f"cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(p), "<syntax>", f"not valid TOML: {exc}") from None
+    except ValueError as exc:  # tomllib's int() refuses integers over 4300 digits
+        raise ConfigError(str(p), "<syntax>", f"not readable TOML: {exc}") from None
     return load_mapping(raw, imu_chip_schemas, gps_receiver_schema, str(p))

@@ -8,6 +8,7 @@ the position.
 
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -280,6 +281,34 @@ def test_app_bad_config_key_names_key_and_file(tmp_path):
     p.write_text(EMULATED.read_text().replace("[mekf.filter]", "[mekf.filter]\nblocks = ['x']"))
     with pytest.raises(ConfigError, match=r"mekf\.filter\.blocks"):
         load_config(p)
+
+
+def test_config_huge_integer_and_unreadable_files_are_config_errors(tmp_path):
+    from flight import config
+    p = tmp_path / "v.toml"
+    # 1e400 does not fit a float (max ~1.8e308): float() raises OverflowError.
+    p.write_text(EMULATED.read_text().replace("frame_rate_hz = 100.0",
+                                              "frame_rate_hz = 1" + "0" * 400))
+    with pytest.raises(ConfigError, match=r"executive\.frame_rate_hz") as e:
+        load_config(p)
+    assert str(p) in str(e.value)
+    schema = {"a": config.Field(float, 1.0)}
+    p.write_text("a = 1" + "0" * 400)
+    with pytest.raises(ConfigError, match=r"key 'a'.*does not fit a float"):
+        config.load(p, schema)
+    p.write_text("a = 1" + "0" * 5000)  # tomllib's int() refuses > 4300 digits (ValueError)
+    for load in (lambda q: config.load(q, schema), load_config):
+        with pytest.raises(ConfigError, match=re.escape(str(p))):
+            load(p)
+    # A directory and undecodable bytes: the generic loader (filter, telemetry files) too.
+    d = tmp_path / "cfgdir"
+    d.mkdir()
+    b = tmp_path / "bin.toml"
+    b.write_bytes(b"\xff\xfe[vehicle]\n")
+    for q in (d, b):
+        for load in (lambda q: config.load(q, schema), load_config):
+            with pytest.raises(ConfigError, match=re.escape(str(q)) + r".*cannot read"):
+                load(q)
 
 
 def test_app_deploy_configs_validate():
