@@ -252,16 +252,22 @@ class App:
                 world = BenchWorld(cfg["emulation"], cfg["imu"], cfg["gps"]["rate_hz"],
                                    cfg["gps"]["latency_s"], MagneticModel.load())
             except ValueError as exc:
-                raise ConfigError(source, "emulation", str(exc)) from None
+                key = getattr(exc, "key", "emulation")  # EmulationConfigError names the key
+                raise ConfigError(source, key, str(exc)) from None
         self.world = world
         if world is not None:
             from flight.app_emulation import WorldClock
 
             clock = WorldClock(clock, world)
         self.clock = clock
-        if wall_clock_ns is None:
-            wall_clock_ns = (_SimWall(self.base_clock, Epoch.from_iso(cfg["emulation"]["start_utc"]))
-                             if isinstance(self.base_clock, SimulatedClock) else time.time_ns)
+        if wall_clock_ns is None and isinstance(self.base_clock, SimulatedClock):
+            try:
+                start = Epoch.from_iso(cfg["emulation"]["start_utc"])
+            except ValueError as exc:
+                raise ConfigError(source, "emulation.start_utc", str(exc)) from None
+            wall_clock_ns = _SimWall(self.base_clock, start)
+        elif wall_clock_ns is None:
+            wall_clock_ns = time.time_ns
         self.wall_clock_ns = wall_clock_ns
         self.state_dir = Path(cfg["vehicle"]["state_dir"])
         self._build_devices(imu, gps_port)

@@ -48,8 +48,9 @@ from drivers.types import Status
 from flight import frames, gravity, quat
 from flight.mekf import OMEGA_EARTH_RAD_S
 from flight.timesys import Epoch
+from flight.wmm import WmmStatus
 
-__all__ = ["BenchWorld", "EmulatedGpsPort", "WorldClock", "ypr_to_dcm", "nmea_sentence"]
+__all__ = ["BenchWorld", "EmulationConfigError", "EmulatedGpsPort", "WorldClock", "ypr_to_dcm", "nmea_sentence"]
 
 _KNOT_M_S = 1852.0 / 3600.0
 _WGS84_A_M = 6378137.0
@@ -83,6 +84,14 @@ def _lon_field(lon_deg: float) -> str:
     a = abs(lon_deg)
     d = int(a)
     return f"{d:03d}{(a - d) * 60.0:09.6f},{'E' if lon_deg >= 0 else 'W'}"
+
+
+class EmulationConfigError(ValueError):
+    """An ``[emulation]`` value the bench cannot use; ``key`` is the dotted config key."""
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        super().__init__(message)
 
 
 class EmulatedGpsPort:
@@ -145,7 +154,10 @@ class BenchWorld:
         raw, self.models = emulated_bus(chip, chip_cfg)
         self.bus = RetryingBus(raw, RetryPolicy(imu_cfg["retries"]))
         self.gps_port = EmulatedGpsPort()
-        self.start = Epoch.from_iso(emu["start_utc"])
+        try:
+            self.start = Epoch.from_iso(emu["start_utc"])
+        except ValueError as exc:
+            raise EmulationConfigError("emulation.start_utc", str(exc)) from None
         self.lat_deg, self.lon_deg, self.h_m = emu["lat_deg"], emu["lon_deg"], emu["height_m"]
         self.geoid_sep_m = emu["geoid_sep_m"]
         lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
@@ -163,7 +175,10 @@ class BenchWorld:
         b_ecef, b_ned = np.zeros(3), np.zeros(3)
         st = field_model.field_ecef(self.r_ecef_m, self.start.decimal_year(), b_ecef, b_ned)
         if st:
-            raise ValueError(f"magnetic model status {st} at the emulated location and date")
+            # expired: the date is outside the model; otherwise the place (height) is
+            key = "emulation.start_utc" if st & WmmStatus.EXPIRED else "emulation.height_m"
+            raise EmulationConfigError(key, f"magnetic model status {WmmStatus(st)!r} at the "
+                                            "emulated location and date")
         self.b_body_nt = a_body_ned @ b_ned
         self.rng = random.Random(emu["seed"])
         self.sig_g, self.sig_a = emu["gyro_noise_rad_s"], emu["accel_noise_m_s2"]

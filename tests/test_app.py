@@ -311,6 +311,14 @@ def test_config_huge_integer_and_unreadable_files_are_config_errors(tmp_path):
                 load(q)
 
 
+def test_emulation_start_time_errors_name_the_key(tmp_path):
+    # Not a time; before UTC leap seconds exist (1972); after WMM-2025's span (2030).
+    for utc, why in (("garbage", "ISO 8601"), ("1900-01-01T00:00:00Z", "1972"),
+                     ("2040-06-01T12:00:00Z", "EXPIRED")):
+        with pytest.raises(ConfigError, match=r"key 'emulation\.start_utc'.*" + why):
+            make_app(tmp_path, emulation={"start_utc": utc})
+
+
 def test_app_deploy_configs_validate():
     for name in ("vehicle-pi.toml", "vehicle-pi-emulated.toml"):
         cfg = load_config(ROOT / "deploy" / name)
