@@ -60,6 +60,8 @@ SECONDS_PER_YEAR = 365.25 * 86400.0
 
 _RATE_STEP_M = 100.0
 """Displacement (m) of the central difference in :meth:`MagneticModel.field_rate_along`."""
+_R_MIN_KM = 100.0  # closer to the Earth's centre the model is refused (INVALID / ValueError)
+_C_M_S = 299_792_458.0  # field_rate_along refuses velocities not below the speed of light
 
 
 _BATCH_CHUNK = 1024
@@ -248,11 +250,19 @@ class MagneticModel:
         return e.X, e.Y, e.Z
 
     def elements(self, lat_deg, lon_deg, height_km, year, allow_extrapolation=None):
-        """NOAA's elements and yearly rates as :class:`MagneticElements` (checked, scalar)."""
+        """NOAA's elements and yearly rates as :class:`MagneticElements` (checked, scalar).
+
+        Raises like :meth:`field`, and ``ValueError`` for a point within 100 km of
+        the Earth's centre (``height_km`` near minus the Earth's radius), as
+        :meth:`field_batch` does; the flight path reports INVALID_INPUT there.
+        """
         self._check_year(year, allow_extrapolation)
         st = self._geodetic_status(lat_deg, lon_deg, height_km, year)
         lat, lon = math.radians(float(lat_deg)), math.radians(float(lon_deg))
         r = geodetic_to_ecef(lat, lon, float(height_km) * 1000.0)
+        if math.hypot(float(r[0]), float(r[1]), float(r[2])) < _R_MIN_KM * 1000.0:
+            raise ValueError(f"height_km={height_km!r} puts the point within {_R_MIN_KM:g} km of "
+                             "the Earth's centre")
         self._evaluate(float(r[0]) / 1000.0, float(r[1]) / 1000.0, float(r[2]) / 1000.0,
                        float(year) - self.epoch, self._bsv)
         b = self._bsv
@@ -365,11 +375,14 @@ class MagneticModel:
         in LEO (d = 100 m), rounding ~ 1e-9 nT/s. ``v_ecef_m_s`` is the
         velocity relative to the rotating Earth (ECEF). Returns status bits like
         :meth:`field_ecef` (flags of the centre point); zeroed on INVALID/EXPIRED.
-        Optionally writes the centre field (nT, ECEF) to ``b_ecef_out``.
+        Optionally writes the centre field (nT, ECEF) to ``b_ecef_out``. Never
+        raises: a velocity that is not finite or not below the speed of light
+        (garbage: the difference step would underflow) is INVALID_INPUT.
         """
         vx, vy, vz = float(v_ecef_m_s[0]), float(v_ecef_m_s[1]), float(v_ecef_m_s[2])
         bo = self._b3
-        if math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz):
+        speed = math.hypot(vx, vy, vz)  # no overflow of the squares; NaN/Inf propagate
+        if speed < _C_M_S:  # false for NaN and Inf too
             st = self.field_ecef(r_ecef_m, year, bo)
         else:
             st = _INVALID
@@ -384,7 +397,6 @@ class MagneticModel:
             b_ecef_out[2] = bo[2]
         b = self._bsv  # holds the centre point's secular variation after field_ecef
         sx, sy, sz = b[3] / SECONDS_PER_YEAR, b[4] / SECONDS_PER_YEAR, b[5] / SECONDS_PER_YEAR
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed < 1e-6:  # at rest: only the secular term
             out[0] = sx
             out[1] = sy
@@ -411,7 +423,7 @@ class MagneticModel:
         """
         r = _finite("r_ecef_m", r_ecef_m).reshape(-1, 3) * 0.001
         self._check_year(year, allow_extrapolation)
-        if np.any(np.einsum("ij,ij->i", r, r) < 100.0 ** 2):
+        if np.any(np.einsum("ij,ij->i", r, r) < _R_MIN_KM ** 2):
             raise ValueError("r_ecef_m: points within 100 km of the Earth's centre")
         dt = np.broadcast_to(np.asarray(year, dtype=float) - self.epoch, r.shape[:1])
         bb = np.empty((2, 3, r.shape[0]))  # [main at epoch, SV] x ECEF axis x point

@@ -272,6 +272,28 @@ def test_flight_path_expired_invalid_and_extrapolated():
     assert extrap.elements(10, 10, 0, 2031.0).status & WmmStatus.EXTRAPOLATED
 
 
+def test_points_near_the_centre_and_absurd_velocities_are_refused_not_evaluated():
+    # Geodetic height -a (equator) or -b (pole) is the Earth's centre; -6300 km at the
+    # equator is 78 km from it. The degree-12 sum ~ (a/r)^14 would be ~1e27 nT there.
+    for lat, h_km in ((0.0, -6378.137), (0.0, -6300.0), (90.0, -6356.752314245)):
+        with pytest.raises(ValueError, match="100 km of the Earth's centre"):
+            MODEL.elements(lat, 0.0, h_km, 2026.0)
+        with pytest.raises(ValueError, match="100 km"):
+            MODEL.field(lat, 0.0, h_km, 2026.0)
+        with pytest.raises(ValueError, match="100 km"):  # the batch path agrees
+            MODEL.field_batch([lat], [0.0], [h_km], 2026.0)
+    # 200 km from the centre is still evaluated (with the height flag), like field_ecef.
+    assert MODEL.elements(0.0, 0.0, -6178.137, 2026.0).status & WmmStatus.HEIGHT_OUT_OF_RANGE
+    # field_rate_along never raises: 1e300 m/s overflowed |v|^2 to inf (step 0 -> 1/0).
+    r = geodetic_to_ecef(0.3, 0.2, 400e3)
+    for v in ([1e300, 0.0, 0.0], [0.0, 1e200, 1e200], [3e8, 0.0, 0.0], [0.0, -np.inf, 0.0]):
+        rate, b = np.full(3, 7.0), np.full(3, 7.0)
+        assert MODEL.field_rate_along(r, np.array(v), 2026.0, rate, b) == WmmStatus.INVALID_INPUT
+        assert not rate.any() and not b.any()
+    rate = np.zeros(3)
+    assert MODEL.field_rate_along(r, np.array([7.5e3, 0.0, 0.0]), 2026.0, rate) == 0
+
+
 def test_height_flag():
     b = np.zeros(3)
     for h_km, flagged in ((-1.5, True), (-0.5, False), (849.0, False), (900.0, True)):
