@@ -91,7 +91,9 @@ def test_not_a_log_is_a_clear_error(tmp_path):
 # ------------------------------------------------------------------ NMEA emulation
 
 @settings(max_examples=40, deadline=None)
-@given(lat=st.floats(-80, 80), lon=st.floats(-179.9, 179.9), h=st.floats(0, 2.0e6),
+# h from 4 km: three epochs at up to 8 km/s fall 3.2 km, and the driver refuses heights
+# below -1 km (drivers.nmea.ALT_MIN_M) as implausible
+@given(lat=st.floats(-80, 80), lon=st.floats(-179.9, 179.9), h=st.floats(4000.0, 2.0e6),
        v=st.lists(st.floats(-8000, 8000), min_size=3, max_size=3))
 def test_gps_burst_decodes_to_the_state_it_encodes(lat, lon, h, v):
     """The real NMEA driver recovers the ECEF position (< 1 cm) and velocity (< 2 cm/s)."""
