@@ -30,6 +30,16 @@ a short file. Buffered bytes are written every ``flush_bytes`` or
 ``flush_interval_s`` of sensor time (and at close); ``fsync=True`` also syncs
 them to the medium at each flush.
 
+Write failures (disk full, I/O error) never reach the driver being recorded:
+:meth:`SensorLog.flush` catches the ``OSError``, counts it
+(``SensorLog.write_errors``, ``last_error``) and keeps the unwritten bytes
+in memory (up to ``max_buffer_bytes``; records that do not fit are dropped
+whole and counted in ``dropped_records``) to retry at the next flush. The log
+knows exactly how many bytes reached the file (unbuffered writes; after an
+error ``tell()``, else the file is truncated back to that length), so a retry
+continues the stream where it stopped and never leaves a torn record in the
+middle of the file. ``unwritten_records`` counts what is still only in memory.
+
 Recording points (no driver change): :class:`RecordingI2cBus` wraps the raw
 bus (``drivers.i2c.Smbus2Bus`` on hardware, below the retrying layer, so
 retries are recorded and replayed too); on an emulated bus,
@@ -50,6 +60,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
+from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
@@ -91,34 +102,66 @@ class Record:
 
 @dataclass
 class LogContents:
-    """What :func:`read_log` recovered: metadata, records, and whether the file ended cleanly."""
+    """What :func:`read_log` recovered: metadata, records, and whether the file ended cleanly.
+
+    ``meta_error`` is set (and ``meta`` is None) when the header's metadata is
+    corrupt; the records after it are still returned (each has its own CRC).
+    ``truncated``/``reason`` describe the end of the record stream (``reason``
+    also names a metadata problem).
+    """
 
     meta: dict[str, Any] | None
     records: list[Record] = field(default_factory=list)
     truncated: bool = False
     reason: str = ""
     valid_bytes: int = 0
+    meta_error: str = ""
 
 
 class SensorLog:
-    """Append-only writer of the format above. ``clock()`` -> sensor-clock ns."""
+    """Append-only writer of the format above. ``clock()`` -> sensor-clock ns.
+
+    Never raises for a failing medium once open (module docstring): see
+    ``write_errors``, ``last_error``, ``dropped_records``, ``unwritten_records``
+    and :attr:`ok`.
+    """
 
     def __init__(self, path: str | Path, meta: dict[str, Any], clock, *, flush_bytes: int = 65536,
-                 flush_interval_s: float = 1.0, fsync: bool = False) -> None:
+                 flush_interval_s: float = 1.0, fsync: bool = False,
+                 max_buffer_bytes: int = 1 << 23) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.clock = clock
         body = json.dumps({"format": "halfsat-sensor-log", "version": FORMAT_VERSION, **meta},
                           sort_keys=True).encode()
-        self._f = open(self.path, "wb")
+        # Unbuffered: each write reports how many bytes reached the file (ours is the buffer).
+        self._f = open(self.path, "wb", buffering=0)
         self._buf = bytearray(MAGIC + _HDR.pack(FORMAT_VERSION, len(body)) + body
                               + _CRC.pack(zlib.crc32(body)))
         self.flush_bytes = int(flush_bytes)
         self.flush_interval_ns = int(flush_interval_s * 1e9)
         self.fsync = fsync
+        self.max_buffer_bytes = max(int(max_buffer_bytes), len(self._buf))
         self._last_flush_ns: int | None = None
+        self._file_bytes = 0  # bytes of the stream known to be in the file
+        self._ends: deque = deque()  # stream offsets where the records still in _buf end
+        self._failing = False
+        self._wedged = False  # file length unknown after an error: no write until resolved
         self.records = 0
+        self.write_errors = 0
+        self.dropped_records = 0
+        self.last_error = ""
         self.flush()
+
+    @property
+    def unwritten_records(self) -> int:
+        """Records appended but not (completely) in the file yet."""
+        return len(self._ends)
+
+    @property
+    def ok(self) -> bool:
+        """Nothing dropped and nothing pending after an error."""
+        return not self.dropped_records and not self._failing
 
     def append(self, kind: int, status: int, channel: int, payload: bytes = b"",
                t_ns: int | None = None) -> None:
@@ -127,13 +170,19 @@ class SensorLog:
             raise ValueError(f"record payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
         head = _REC.pack(int(kind), int(status) & 0xFF, int(channel) & 0xFFFF, t, len(payload))
         buf = self._buf
-        buf += head
-        buf += payload
-        buf += _CRC.pack(zlib.crc32(payload, zlib.crc32(head)))
-        self.records += 1
+        size = _REC.size + len(payload) + _CRC.size
+        if self._failing and len(buf) + size > self.max_buffer_bytes:
+            self.dropped_records += 1  # memory bound reached while the medium fails
+        else:
+            buf += head
+            buf += payload
+            buf += _CRC.pack(zlib.crc32(payload, zlib.crc32(head)))
+            self._ends.append(self._file_bytes + len(buf))
+            self.records += 1
         if self._last_flush_ns is None:
             self._last_flush_ns = t
-        if len(buf) >= self.flush_bytes or t - self._last_flush_ns >= self.flush_interval_ns:
+        due = t - self._last_flush_ns >= self.flush_interval_ns
+        if due or (len(buf) >= self.flush_bytes and not self._failing):  # failing: retry on time
             self._last_flush_ns = t
             self.flush()
 
@@ -159,27 +208,84 @@ class SensorLog:
                         (addr << 8) | reg, bytes(data), clock())
         return cb
 
-    def flush(self) -> None:
-        if self._buf:
-            self._f.write(self._buf)
-            self._buf.clear()
-        self._f.flush()
-        if self.fsync:
-            import os
+    def _error(self, exc: BaseException) -> None:
+        self.write_errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"[:200]
 
-            os.fsync(self._f.fileno())
+    def _resync(self) -> None:
+        """After a failed write: establish how much of the stream the file holds.
+
+        ``tell()`` gives it (bytes written before the error count as written);
+        if that is not available or not plausible, the file is truncated back to
+        the length known good, so a retry never appends after a torn record.
+        """
+        try:
+            pos = self._f.tell()
+        except (OSError, ValueError, AttributeError):
+            pos = None
+        fb = self._file_bytes
+        if pos is not None and fb <= pos <= fb + len(self._buf):
+            self._advance(pos - fb)
+            self._wedged = False
+            return
+        try:
+            self._f.truncate(fb)
+            self._f.seek(fb)
+            self._wedged = False
+        except (OSError, ValueError, AttributeError) as exc:
+            self._error(exc)
+            self._wedged = True
+
+    def _advance(self, n: int) -> None:
+        """``n`` more bytes of the buffer are in the file."""
+        if n:
+            del self._buf[:n]
+            self._file_bytes += n
+            ends = self._ends
+            while ends and ends[0] <= self._file_bytes:
+                ends.popleft()
+
+    def flush(self) -> bool:
+        """Write the buffer; False (counted, bytes kept) when the medium fails. Never raises."""
+        if self._wedged:
+            self._resync()
+            if self._wedged:
+                self._failing = True
+                return False
+        try:
+            while self._buf:
+                n = self._f.write(self._buf)
+                if not n:  # nothing accepted (non-blocking or a full medium): retry later
+                    raise BlockingIOError(0, "write accepted no bytes")
+                self._advance(n)
+            if self.fsync:
+                import os
+
+                os.fsync(self._f.fileno())
+        except (OSError, ValueError) as exc:  # ValueError: the file object is closed
+            self._error(exc)
+            self._resync()
+            self._failing = True
+            return False
+        self._failing = False
+        return True
 
     def close(self) -> None:
+        """Flush and close; what could not be written stays counted in ``unwritten_records``."""
         if not self._f.closed:
             self.flush()
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                self._error(exc)
 
 
 def read_log(path: str | Path) -> LogContents:
     """Every intact record of a log, in order; a cut or corrupt tail ends it (module docstring).
 
     Raises ``ValueError`` only for a file that is not a halfsat sensor log
-    (wrong magic, unknown version); a header cut short gives ``meta=None``.
+    (wrong magic, unknown version); a header cut short gives ``meta=None``;
+    corrupt metadata gives ``meta=None``, ``meta_error`` and the intact records.
     """
     data = Path(path).read_bytes()
     out = LogContents(None)
@@ -203,10 +309,20 @@ def read_log(path: str | Path) -> LogContents:
         out.truncated, out.reason = True, "header cut"
         return out
     body = data[i:i + n]
+    # The records do not need the metadata to be parsed (each carries its length and
+    # CRC), so a corrupt metadata block costs the metadata only. A corrupt length
+    # field n would put the records' start elsewhere: then the first record fails
+    # its CRC (or the file looks cut) and nothing after it is trusted.
     if _CRC.unpack_from(data, i + n)[0] != zlib.crc32(body):
-        out.truncated, out.reason = True, "header CRC mismatch"
-        return out
-    out.meta = json.loads(body)
+        out.meta_error = "header CRC mismatch"
+    else:
+        try:
+            out.meta = json.loads(body)
+        except ValueError as exc:  # UnicodeDecodeError and JSONDecodeError
+            out.meta_error = f"header metadata not JSON: {exc}"[:200]
+        if not isinstance(out.meta, dict) and not out.meta_error:
+            out.meta, out.meta_error = None, "header metadata not a JSON object"
+    out.reason = out.meta_error
     i += n + _CRC.size
     recs = out.records
     end = len(data)
@@ -225,6 +341,8 @@ def read_log(path: str | Path) -> LogContents:
         recs.append(Record(kind, status, channel, t_ns, bytes(data[i + _REC.size:j])))
         i = j + _CRC.size
     out.valid_bytes = i
+    if out.meta_error and out.truncated:
+        out.reason = f"{out.meta_error}; {out.reason}"
     return out
 
 
@@ -374,7 +492,13 @@ def main(argv: list[str] | None = None) -> int:
         run_recorded(app, log, a.duration, handle_signals=True)
     finally:
         log.close()
-    print(json.dumps({"log": str(log.path), "records": log.records}))
+    print(json.dumps({"log": str(log.path), "records": log.records,
+                      "write_errors": log.write_errors, "dropped_records": log.dropped_records,
+                      "unwritten_records": log.unwritten_records, "last_error": log.last_error}))
+    if log.dropped_records or log.unwritten_records:
+        print(f"error: {log.dropped_records + log.unwritten_records} records not in the log "
+              f"({log.last_error})", file=sys.stderr)
+        return 1
     return 0
 
 

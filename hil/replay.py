@@ -422,7 +422,8 @@ def replay_log(path, *, config: str | Path | None = None, speed: float | None = 
 
     contents = read_log(_log_path(path))
     if contents.meta is None:
-        raise ValueError(f"{path}: sensor log header missing or cut")
+        raise ValueError(f"{path}: sensor log header unusable ({contents.reason}): the replay "
+                         "needs its configuration")
     meta, recs = contents.meta, contents.records
     sd = _fresh_dir(state_dir)
     if config is not None:

@@ -8,6 +8,7 @@ drivers) for the pipeline run, and the ECEF state fed into the NMEA encoder.
 
 from __future__ import annotations
 
+import errno
 import math
 import struct
 from pathlib import Path
@@ -79,6 +80,110 @@ def test_corrupt_record_ends_the_log_there(tmp_path):
     p.write_bytes(bytes(data))
     got = read_log(p)
     assert len(got.records) == 5 and got.truncated and "CRC" in got.reason
+
+
+def test_a_corrupt_metadata_header_keeps_the_intact_records(tmp_path):
+    p = tmp_path / "x.hsl"
+    written = _small_log(p)
+    data = bytearray(p.read_bytes())
+    data[20] ^= 1  # inside the metadata JSON (after magic 8 + <HI> 6 bytes)
+    p.write_bytes(bytes(data))
+    got = read_log(p)
+    assert got.meta is None and "header CRC" in got.meta_error and "header CRC" in got.reason
+    assert [(r.kind, r.status, r.channel, r.t_ns, r.payload) for r in got.records] == written
+    assert not got.truncated and got.valid_bytes == len(data)
+    data[-3] ^= 0xFF  # and a corrupt last record: both reported, the 5 before it kept
+    p.write_bytes(bytes(data))
+    got = read_log(p)
+    assert len(got.records) == 5 and got.truncated and "header CRC" in got.reason \
+        and "record CRC" in got.reason
+
+
+class _FailingFile:
+    """A raw file whose writes fail (ENOSPC) while ``full``; ``partial`` bytes of a
+    failing write still reach the file first, as a buffered layer may do."""
+
+    def __init__(self, f, partial=0, tell_works=True):
+        self.f, self.full, self.partial, self.tell_works = f, False, partial, tell_works
+        self.closed = False
+
+    def write(self, b):
+        if self.full:
+            if self.partial:
+                self.f.write(bytes(b[:self.partial]))
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.f.write(b)
+
+    def tell(self):
+        if not self.tell_works:
+            raise OSError(errno.EIO, "tell failed")
+        return self.f.tell()
+
+    def __getattr__(self, k):
+        return getattr(self.f, k)
+
+
+@pytest.mark.parametrize("partial, tell_works", [(0, True), (7, True), (7, False)])
+def test_disk_full_loses_nothing_the_driver_read_and_leaves_no_torn_record(
+        tmp_path, partial, tell_works):
+    from drivers.types import Status
+    from flight.recorder import RecordingI2cBus, RecordingPort
+
+    t = [0]
+    p = tmp_path / "x.hsl"
+    log = SensorLog(p, {"info": "disk full"}, lambda: t[0], flush_bytes=1)
+    ff = log._f = _FailingFile(log._f, partial, tell_works)
+
+    class Port:
+        def read_into(self, buf):
+            buf[:5] = b"$GPGG"
+            return Status.OK, 5
+
+    class Bus:
+        def read_block(self, addr, reg, n, out):
+            out[:n] = bytes(range(n))
+            return Status.OK
+
+    port, bus = RecordingPort(Port(), log), RecordingI2cBus(Bus(), log)
+    t[0] = 1000
+    assert port.read_into(bytearray(8))[1] == 5  # written fine
+    ff.full = True
+    for _ in range(4):  # the medium fails: the drivers still get their data
+        t[0] += 1000
+        buf = bytearray(8)
+        assert port.read_into(buf) == (Status.OK, 5) and bytes(buf[:5]) == b"$GPGG"
+        out = bytearray(3)
+        assert bus.read_block(0x68, 0x2D, 3, out) == Status.OK and out == b"\x00\x01\x02"
+    assert log.write_errors >= 1 and "No space" in log.last_error and not log.ok
+    assert log.unwritten_records == 8 and log.records == 9
+    # What is on disk now reads back as the first record only, plus at most a cut tail.
+    mid = read_log(p)
+    assert len(mid.records) == 1 and mid.meta["info"] == "disk full"
+    ff.full = False  # space freed: the kept records go out at the next flush
+    t[0] += 2_000_000_000
+    log.append(Kind.MARK, 0, 0, b"{}")
+    log.close()
+    assert log.ok and log.unwritten_records == 0 and log.dropped_records == 0
+    back = read_log(p)
+    assert not back.truncated and back.valid_bytes == p.stat().st_size, back.reason
+    assert [r.kind for r in back.records] == [Kind.SERIAL_RX] + [Kind.SERIAL_RX,
+                                                                  Kind.I2C_READ] * 4 + [Kind.MARK]
+    assert [r.t_ns for r in back.records][1::2] == [2000, 3000, 4000, 5000, 2_000_005_000][:5]
+
+
+def test_disk_full_memory_is_bounded_and_drops_are_counted(tmp_path):
+    t = [0]
+    log = SensorLog(tmp_path / "x.hsl", {}, lambda: t[0], flush_bytes=1, max_buffer_bytes=1000)
+    log._f = _FailingFile(log._f)
+    log._f.full = True
+    for _ in range(200):
+        t[0] += 1
+        log.append(Kind.SERIAL_RX, 0, 0, b"x" * 30)  # 50 bytes a record
+    assert len(log._buf) <= 1000 and log.unwritten_records == 20
+    assert log.dropped_records == 180 and log.records == 20 and not log.ok
+    log._f.full = False
+    log.close()
+    assert len(read_log(tmp_path / "x.hsl").records) == 20
 
 
 def test_not_a_log_is_a_clear_error(tmp_path):
