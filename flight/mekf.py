@@ -118,7 +118,7 @@ class MekfStatus(IntFlag):
 
     OK = 0
     NOT_INITIALIZED = 1 << 0
-    IMU_INVALID = 1 << 1  # last IMU sample non-finite: skipped, time base kept
+    IMU_INVALID = 1 << 1  # last IMU sample non-finite or out of range: skipped, time base kept
     TIME_BACKWARDS = 1 << 2  # last IMU sample older than the filter time: skipped
     TIME_JUMP = 1 << 3  # forward gap > max_gap_s: state re-initialisation requested
     COASTED = 1 << 4  # last sample bridged a gap larger than 1.5 nominal steps
@@ -241,6 +241,8 @@ class Mekf:
         self.dt_nominal_s = 1.0 / fcfg["imu_rate_hz"]
         self.max_gap_s = fcfg["max_gap_s"]
         self.max_latency_s = fcfg["max_latency_s"]
+        self._max_w2 = fcfg["max_rate_rad_s"] ** 2  # squared magnitude bounds of a sample
+        self._max_f2 = fcfg["max_specific_force_m_s2"] ** 2
         self.max_consecutive_rejections = fcfg["max_consecutive_rejections"]
         self.gravity_degree = fcfg["gravity_degree"]
         self.accumulate = fcfg["covariance_mode"] == "accumulated"
@@ -315,7 +317,8 @@ class Mekf:
 
         # ---- status and counters
         self._st = _NOT_INIT
-        self.counters = {"imu_samples": 0, "imu_invalid": 0, "time_backwards": 0,
+        self.counters = {"imu_samples": 0, "imu_invalid": 0, "imu_out_of_range": 0,
+                         "time_backwards": 0,
                          "time_jumps": 0, "coasted": 0, "covariance_repairs": 0,
                          "divergences": 0, "reinitializations": 0, "gate_reinits": 0,
                          "reinit_requests": 0, "reinit_sensor_resets": 0}
@@ -683,6 +686,10 @@ class Mekf:
         f0, f1, f2 = _floats3(f_meas_m_s2)
         if not (math.isfinite(t_s) and math.isfinite(w0 + w1 + w2) and math.isfinite(f0 + f1 + f2)):
             self.counters["imu_invalid"] += 1
+            self._st = st | _IMU_INVALID
+            return _status_word(self._st)
+        if w0 * w0 + w1 * w1 + w2 * w2 > self._max_w2 or f0 * f0 + f1 * f1 + f2 * f2 > self._max_f2:
+            self.counters["imu_out_of_range"] += 1  # finite, but no sensor measures it
             self._st = st | _IMU_INVALID
             return _status_word(self._st)
         dt = t_s - self.t_s

@@ -49,6 +49,15 @@ SCHEMA: dict[str, Any] = {
         "lever_arm_body_m": Field(list, [0.0, 0.0, 0.0], length=3, unit="m"),
         "max_gap_s": Field(float, 1.0, check=positive, unit="s"),
         "max_latency_s": Field(float, 0.5, check=positive, unit="s"),
+        "max_rate_rad_s": Field(
+            float, 70.0, check=positive, unit="rad/s",
+            doc="an IMU sample whose rate magnitude exceeds this is skipped (IMU_INVALID): "
+                "no gyro measures it (default ~4000 deg/s, twice the widest MEMS full "
+                "scale, 2000 deg/s); a corrupted sample would turn the attitude into NaN"),
+        "max_specific_force_m_s2": Field(
+            float, 320.0, check=positive, unit="m/s^2",
+            doc="as max_rate_rad_s for the accelerometer (default ~32 g, twice the widest "
+                "MEMS full scale, 16 g)"),
         "specific_force_linearisation": Field(
             str, "measured", check=one_of("measured", "free_fall"),
             doc="specific force at which the error dynamics are linearised: the corrected "

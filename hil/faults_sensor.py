@@ -337,7 +337,7 @@ def _detect_counters(app, inj) -> int:
     mk = app.mekf
     if mk is not None:
         mc = mk.counters
-        n += (mc["imu_invalid"] + mc["time_backwards"] + mc["time_jumps"] + mc["coasted"]
+        n += (mc["imu_invalid"] + mc["imu_out_of_range"] + mc["time_backwards"] + mc["time_jumps"] + mc["coasted"]
               + mc["covariance_repairs"] + mc["divergences"] + mc["reinitializations"])
         n += sum(int(s.reject_counts.sum()) for s in mk.stats)
     rx = app.gps_rx.counters

@@ -212,3 +212,23 @@ def test_malformed_arguments_are_rejected_not_raised(kernels):
         assert m.innovation(kind).last_reject == Reject.INVALID
     assert not (m.status & (MekfStatus.DIVERGED | MekfStatus.REINIT_PENDING))
     assert m.update_gps_position(t, zp) is True
+
+
+@pytest.mark.parametrize("kernels", BACKENDS)
+@pytest.mark.parametrize("which", ["gyro", "accel"])
+def test_imu_sample_beyond_any_sensor_range_is_skipped(kernels, which):
+    """A finite sample no MEMS sensor can produce (a corrupted word: 1e200 rad/s) made
+    the attitude NaN and cost five restarts; it is skipped like a NaN sample, while a
+    sample at the widest full scale (2000 deg/s, 16 g) is still integrated."""
+    m, truth = _running(kernels)
+    w, f = truth.imu(0.01)
+    t = m.t_s
+    bad_w, bad_f = (np.array([1e200, 0.0, 0.0]), f) if which == "gyro" else (w, [0.0, 5e3, 0.0])
+    st = m.propagate(t + 0.01, bad_w, bad_f)
+    assert st & MekfStatus.IMU_INVALID and m.counters["imu_out_of_range"] == 1
+    assert m.t_s == t and np.all(np.isfinite(m.q_body_eci))
+    full_w = np.array([math.radians(2000.0), 0.0, 0.0]) if which == "gyro" else w
+    full_f = f if which == "gyro" else np.array([0.0, 16 * 9.80665, 0.0])
+    st = m.propagate(t + 0.01, full_w, full_f)
+    assert not st & MekfStatus.IMU_INVALID and m.t_s == t + 0.01
+    assert m.counters["divergences"] == 0
