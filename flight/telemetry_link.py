@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import socket
 
-__all__ = ["UdpLink", "SerialLink", "open_link", "LinkError"]
+__all__ = ["UdpLink", "SerialLink", "open_link", "parse_url", "LinkError"]
 
 
 class LinkError(ValueError):
@@ -78,17 +78,44 @@ class SerialLink:
         self._port.close()
 
 
-def open_link(url: str):
-    """Open a link from a pymavlink-style URL (see the module docstring)."""
+def _port_number(text: str, what: str, lo: int, hi: int, url: str) -> int:
+    # plain ASCII digits only: int() would also take '1_0', ' 1', '+1' and non-ASCII digits
+    if not (text.isascii() and text.isdigit()) or not lo <= int(text) <= hi:
+        raise LinkError(f"link URL {url!r}: {what} must be an integer in [{lo}, {hi}], "
+                        f"got {text!r}")
+    return int(text)
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """Check a link URL without opening it: ``(kind, host or device, port or baud)``.
+
+    ``kind`` is ``"udpout"``, ``"udpin"`` (also for ``udp:``) or ``"serial"``. The
+    host or device must be non-empty, a UDP port in [1, 65535], a baud rate in
+    [1, 10_000_000]; both are plain decimal digits. Raises :class:`LinkError`.
+    """
+    if not isinstance(url, str):
+        raise LinkError(f"link URL {url!r}: expected a string")
     parts = url.split(":")
-    try:
-        if parts[0] in ("udpout", "udp", "udpin") and len(parts) == 3:
-            return UdpLink(parts[1], int(parts[2]), listen=parts[0] in ("udpin", "udp"))
-        if parts[0] == "serial" and len(parts) == 3:
-            return SerialLink(parts[1], int(parts[2]))
-        if parts[0].startswith("/dev/") and len(parts) == 2:
-            return SerialLink(parts[0], int(parts[1]))
-    except ValueError:
-        pass
-    raise LinkError(f"link URL {url!r}: expected udpout:HOST:PORT, udpin:HOST:PORT, "
-                    "serial:DEVICE:BAUD or /dev/DEVICE:BAUD")
+    if parts[0] in ("udpout", "udp", "udpin") and len(parts) == 3:
+        kind = "udpout" if parts[0] == "udpout" else "udpin"
+        if not parts[1] or parts[1] != parts[1].strip():
+            raise LinkError(f"link URL {url!r}: empty or padded host")
+        return kind, parts[1], _port_number(parts[2], "port", 1, 65535, url)
+    if parts[0] == "serial" and len(parts) == 3:
+        device, baud = parts[1], parts[2]
+    elif parts[0].startswith("/dev/") and len(parts) == 2:
+        device, baud = parts[0], parts[1]
+    else:
+        raise LinkError(f"link URL {url!r}: expected udpout:HOST:PORT, udpin:HOST:PORT, "
+                        "serial:DEVICE:BAUD or /dev/DEVICE:BAUD")
+    if not device or device != device.strip():
+        raise LinkError(f"link URL {url!r}: empty or padded device")
+    return "serial", device, _port_number(baud, "baud rate", 1, 10_000_000, url)
+
+
+def open_link(url: str):
+    """Open a link from a pymavlink-style URL (see the module docstring and :func:`parse_url`)."""
+    kind, where, number = parse_url(url)
+    if kind == "serial":
+        return SerialLink(where, number)
+    return UdpLink(where, number, listen=kind == "udpin")

@@ -38,14 +38,31 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from flight import attitude_measurement, executive, health, magcal, mekf_config, telemetry
+from flight import (attitude_measurement, executive, health, magcal, mekf_config, telemetry,
+                    telemetry_link)
 from flight.config import (ConfigError, Field, in_range, merge, non_negative, one_of, positive,
                            validate)
 
-__all__ = ["schema", "load", "load_mapping", "rate_divisors", "RATE_GROUPS"]
+__all__ = ["schema", "load", "load_mapping", "rate_divisors", "RATE_GROUPS", "TASK_NAMES",
+           "MIN_FRAME_RATE_HZ", "MAX_FRAME_RATE_HZ", "MAX_PERIOD_S"]
 
 RATE_GROUPS = ("imu", "gps", "attitude", "telemetry", "health", "checkpoint")
 """Rate groups of the application (their tasks are in ``flight.app.App.rate_table``)."""
+
+TASK_NAMES = ("guard_check", "imu_read", "propagate", "gps_read", "gps_update", "attitude",
+              "nav_snapshot", "telemetry", "health", "checkpoint", "guard_seal")
+"""Every task of ``flight.app.App.rate_table`` (a test keeps the two equal): the names
+``[health]`` may use."""
+
+MIN_FRAME_RATE_HZ = 1.0
+MAX_FRAME_RATE_HZ = 1000.0
+"""``executive.frame_rate_hz`` range: the IMU group runs every frame, and a MEMS IMU
+navigation step is 1 ms .. 1 s."""
+
+MAX_PERIOD_S = 3600.0
+"""Longest period of any rate (``rates.*_hz``, ``guard.invariants_hz``): a rate must be
+in [1/MAX_PERIOD_S, executive.frame_rate_hz] and divide the frame rate. A slower rate
+means "never" for the task (an invariant check, a checkpoint, health) and is refused."""
 
 VEHICLE = {
     "name": Field(str, "halfsat"),
@@ -97,7 +114,8 @@ GUARD = {
     "invariants_hz": Field(float, 10.0, check=positive, unit="Hz",
                            doc="rate of the full invariant set (finite, unit q, P symmetric and "
                                "PD, plausible state: ~50 us on the Pi-class bench); parameter "
-                               "CRC and state seal run every frame; must divide the frame rate"),
+                               "CRC and state seal run every frame; must divide the frame rate "
+                               "and be >= 1/MAX_PERIOD_S (one check an hour)"),
 }
 
 CHECKPOINT = {
@@ -173,18 +191,61 @@ def _mekf_default_raw() -> dict[str, Any]:
     return raw
 
 
+def _check_rate(hz: float, frame: float, key: str, source: str) -> int:
+    """Divisor of a rate in [1/MAX_PERIOD_S, frame] that divides the frame rate."""
+    if not 1.0 / MAX_PERIOD_S <= hz <= frame:
+        raise ConfigError(source, key, f"{hz:g} Hz is outside [1/{MAX_PERIOD_S:g} s, "
+                          f"executive.frame_rate_hz = {frame:g} Hz] (a period over "
+                          f"{MAX_PERIOD_S:g} s means never)")
+    d = frame / hz
+    if abs(d - round(d)) > 1e-9 * d:
+        raise ConfigError(source, key, f"{hz:g} Hz must divide the frame rate "
+                          f"executive.frame_rate_hz = {frame:g} Hz")
+    return round(d)
+
+
+def _check_frame_rate(frame: float, source: str) -> None:
+    if not MIN_FRAME_RATE_HZ <= frame <= MAX_FRAME_RATE_HZ:
+        raise ConfigError(source, "executive.frame_rate_hz", f"{frame:g} Hz is outside "
+                          f"[{MIN_FRAME_RATE_HZ:g}, {MAX_FRAME_RATE_HZ:g}] Hz")
+
+
 def rate_divisors(cfg: Mapping[str, Any], source: str = "<config>") -> dict[str, int]:
-    """Divisor of each rate group: frame rate / group rate, which must be an integer."""
+    """Divisor of each rate group: frame rate / group rate, which must be an integer.
+
+    Each rate must lie in [1/:data:`MAX_PERIOD_S`, ``executive.frame_rate_hz``]."""
     frame = cfg["executive"]["frame_rate_hz"]
-    out = {}
-    for g in RATE_GROUPS:
-        hz = cfg["rates"][f"{g}_hz"]
-        d = frame / hz
-        if hz > frame or abs(d - round(d)) > 1e-9 * d:
-            raise ConfigError(source, f"rates.{g}_hz", f"{hz:g} Hz must divide the frame rate "
-                              f"executive.frame_rate_hz = {frame:g} Hz")
-        out[g] = round(d)
-    return out
+    _check_frame_rate(frame, source)
+    return {g: _check_rate(cfg["rates"][f"{g}_hz"], frame, f"rates.{g}_hz", source)
+            for g in RATE_GROUPS}
+
+
+def _check_health(h: Mapping[str, Any], source: str) -> None:
+    """The three parallel heartbeat lists and ``critical`` name real tasks, consistently."""
+    names = h["heartbeat_tasks"]
+    for key in ("heartbeat_warn_s", "heartbeat_fatal_s"):
+        if len(h[key]) != len(names):
+            raise ConfigError(source, f"health.{key}", f"{len(h[key])} elements, but "
+                              f"health.heartbeat_tasks has {len(names)} (parallel lists)")
+    seen: set[str] = set()
+    for i, name in enumerate(names):
+        if name not in TASK_NAMES:
+            raise ConfigError(source, f"health.heartbeat_tasks[{i}]", f"unknown task {name!r}; "
+                              f"tasks: {', '.join(TASK_NAMES)}")
+        if name in seen:
+            raise ConfigError(source, f"health.heartbeat_tasks[{i}]", f"task {name!r} twice")
+        seen.add(name)
+    for i, (w, f) in enumerate(zip(h["heartbeat_warn_s"], h["heartbeat_fatal_s"], strict=True)):
+        if not 0.0 < w < f:
+            raise ConfigError(source, f"health.heartbeat_fatal_s[{i}]",
+                              f"need 0 < warn_s < fatal_s, got {w:g} and {f:g}")
+    for i, name in enumerate(h["critical"]):
+        if name not in TASK_NAMES:
+            raise ConfigError(source, f"health.critical[{i}]", f"unknown task {name!r}; "
+                              f"tasks: {', '.join(TASK_NAMES)}")
+        if name not in seen:
+            raise ConfigError(source, f"health.critical[{i}]", f"critical task {name!r} is not "
+                              "in health.heartbeat_tasks")
 
 
 def _cross_checks(cfg: dict[str, Any], chips: Mapping[str, Any], source: str) -> None:
@@ -196,12 +257,13 @@ def _cross_checks(cfg: dict[str, Any], chips: Mapping[str, Any], source: str) ->
     if div["imu"] != 1:
         raise ConfigError(source, "rates.imu_hz", "the IMU group runs every frame: set it equal "
                           "to executive.frame_rate_hz")
-    frame = cfg["executive"]["frame_rate_hz"]
-    inv_hz = cfg["guard"]["invariants_hz"]
-    d = frame / inv_hz
-    if inv_hz > frame or abs(d - round(d)) > 1e-9 * d:
-        raise ConfigError(source, "guard.invariants_hz", f"{inv_hz:g} Hz must divide the frame "
-                          f"rate executive.frame_rate_hz = {frame:g} Hz")
+    _check_rate(cfg["guard"]["invariants_hz"], cfg["executive"]["frame_rate_hz"],
+                "guard.invariants_hz", source)
+    _check_health(cfg["health"], source)
+    try:
+        telemetry_link.parse_url(cfg["downlink"]["url"])
+    except telemetry_link.LinkError as exc:
+        raise ConfigError(source, "downlink.url", str(exc)) from None
     period = 1.0 / cfg["gps"]["rate_hz"]
     if not cfg["gps"]["stale_after_s"] > period:
         raise ConfigError(source, "gps.stale_after_s", f"{cfg['gps']['stale_after_s']:g} s must "

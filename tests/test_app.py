@@ -821,3 +821,98 @@ def test_app_guard_tasks_allocate_nothing_per_frame(tmp_path):
     net, _ = measure(cycle, 2000)
     assert net <= 64, net
     assert app.counters["upsets_detected"] == 0
+
+
+# ---------------------------------------------------------------- review: meaningless config values
+
+
+def _bad_file(tmp_path, old, new):
+    text = EMULATED.read_text()
+    assert old in text, old
+    p = tmp_path / "v.toml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def _rejects(p, key_regex):
+    with pytest.raises(ConfigError, match=key_regex) as e:
+        load_config(p)
+    assert str(p) in str(e.value)
+    return str(e.value)
+
+
+_WARN = "heartbeat_warn_s  = [0.05,       0.05,        2.0,        2.0,        2.0]"
+_CRIT = 'critical = ["imu_read", "propagate"]'
+_TASKS = 'heartbeat_tasks   = ["imu_read", "propagate", "gps_read", "attitude", "telemetry"]'
+
+
+def test_config_health_lists_of_the_wrong_length_are_rejected_at_load(tmp_path):
+    _rejects(_bad_file(tmp_path, _WARN, "heartbeat_warn_s = [0.05]"),
+             r"key 'health\.heartbeat_warn_s'.*1 elements.*heartbeat_tasks has 5")
+    _rejects(_bad_file(tmp_path, "heartbeat_fatal_s = [0.5,", "heartbeat_fatal_s = [0.5, 0.5,"),
+             r"key 'health\.heartbeat_fatal_s'")
+    _rejects(_bad_file(tmp_path, _WARN, _WARN.replace("0.05,       0.05", "0.05,       5.0")),
+             r"key 'health\.heartbeat_fatal_s\[1\]'.*warn_s < fatal_s")
+
+
+def test_config_health_names_of_unknown_tasks_are_rejected_at_load(tmp_path):
+    _rejects(_bad_file(tmp_path, _CRIT, 'critical = ["imu_readx"]'),
+             r"key 'health\.critical\[0\]'.*'imu_readx'")
+    _rejects(_bad_file(tmp_path, _TASKS, _TASKS.replace('"attitude"', '"atitude"')),
+             r"key 'health\.heartbeat_tasks\[3\]'.*unknown task 'atitude'")
+    _rejects(_bad_file(tmp_path, _TASKS, _TASKS.replace('"attitude"', '"propagate"')),
+             r"key 'health\.heartbeat_tasks\[3\]'.*twice")
+    # a critical task that is a real task but has no heartbeat entry
+    _rejects(_bad_file(tmp_path, _CRIT, 'critical = ["imu_read", "gps_update"]'),
+             r"key 'health\.critical\[1\]'.*not in health\.heartbeat_tasks")
+
+
+def test_config_task_names_are_the_app_rate_table(tmp_path):
+    """vehicle_config.TASK_NAMES (what [health] may name) is exactly the App's topology."""
+    from flight import vehicle_config
+    app = make_app(tmp_path)
+    assert sorted(vehicle_config.TASK_NAMES) == sorted(app.exe.task_names)
+
+
+@pytest.mark.parametrize("url", ["nonsense", "udpout:127.0.0.1", "udpout::14550",
+                                 "udpout:127.0.0.1:", "udpout:127.0.0.1:1_0",
+                                 "udpout:127.0.0.1: 14550", "udpout:127.0.0.1:+14550",
+                                 "udpout:127.0.0.1:0", "udpout:127.0.0.1:65536",
+                                 "udpin:0.0.0.0:x", "serial:/dev/ttyS0:0", "serial::57600",
+                                 "/dev/ttyS0:-1", "tcp:127.0.0.1:5760"])
+def test_config_malformed_downlink_url_is_rejected_at_load(tmp_path, url):
+    _rejects(_bad_file(tmp_path, 'url = "udpout:127.0.0.1:14550"', f'url = "{url}"'),
+             r"key 'downlink\.url'")
+
+
+def test_config_wellformed_downlink_urls_are_accepted(tmp_path):
+    for url in ("udpout:127.0.0.1:14550", "udpin:0.0.0.0:14550", "udp:localhost:1",
+                "serial:/dev/ttyUSB0:57600", "/dev/ttyAMA0:115200"):
+        load_config(_bad_file(tmp_path, 'url = "udpout:127.0.0.1:14550"', f'url = "{url}"'))
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("checkpoint_hz = 1.0", "checkpoint_hz = 1e-300", r"rates\.checkpoint_hz"),
+    ("health_hz = 10.0", "health_hz = 1e-300", r"rates\.health_hz"),
+    ("attitude_hz = 5.0", "attitude_hz = 1e-6", r"rates\.attitude_hz"),
+    ("[downlink]", "[guard]\ninvariants_hz = 1e-300\n[downlink]", r"guard\.invariants_hz"),
+    ("[downlink]", "[guard]\ninvariants_hz = 1e-4\n[downlink]", r"guard\.invariants_hz"),
+    ("[downlink]", "[guard]\ninvariants_hz = 200.0\n[downlink]", r"guard\.invariants_hz"),
+])
+def test_config_rates_meaning_never_are_rejected(tmp_path, old, new, key):
+    msg = _rejects(_bad_file(tmp_path, old, new), key)
+    assert "3600" in msg or "frame rate" in msg
+
+
+def test_config_rate_at_the_documented_bound_is_accepted(tmp_path):
+    from flight import vehicle_config
+    assert vehicle_config.MAX_PERIOD_S == 3600.0
+    cfg = load_config(_bad_file(tmp_path, "checkpoint_hz = 1.0",
+                                f"checkpoint_hz = {1.0 / 3600.0!r}\n"))
+    assert vehicle_config.rate_divisors(cfg)["checkpoint"] == 360000
+
+
+def test_config_frame_rate_has_a_range(tmp_path):
+    for hz in ("1e-300", "0.5", "2000.0"):
+        _rejects(_bad_file(tmp_path, "frame_rate_hz = 100.0", f"frame_rate_hz = {hz}"),
+                 r"key 'executive\.frame_rate_hz'")
