@@ -51,6 +51,11 @@ Framing rules (documented choices)
   is rejected, not read as 00:05:00), and second 60 except at 23:59:60 (the
   only minute a leap second is inserted in UTC); ZDA years outside
   :data:`YEAR_MIN`..:data:`YEAR_MAX`.
+* Integer fields (counts, modes, IDs) are strictly plain ASCII digits (Python's
+  ``int`` alone also takes ``1_0``, `` 1``, ``+1``); the only sign accepted is
+  the minus of ZDA's local zone hours (-13..13). A GGA fix quality outside
+  0..:data:`GGA_QUALITY_MAX`, satellites used outside 0..:data:`SATS_USED_MAX`
+  and a GSA fix mode outside 1..3 are malformed (the reason names the field).
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ import numpy as np
 
 __all__ = [
     "MAX_SENTENCE_BYTES", "ALT_MIN_M", "ALT_MAX_M", "GEOID_SEP_MAX_M", "YEAR_MIN", "YEAR_MAX",
-    "SPEED_MAX_M_S", "DEFAULT_TALKERS", "SENTENCE_TYPES", "KNOT_M_S", "KMH_M_S",
+    "SPEED_MAX_M_S", "GGA_QUALITY_MAX", "SATS_USED_MAX", "DEFAULT_TALKERS", "SENTENCE_TYPES", "KNOT_M_S", "KMH_M_S",
     "NmeaCounters", "NmeaReader", "nmea_checksum", "parse_sentence",
     "GGA", "RMC", "VTG", "GSA", "GSV", "ZDA", "GNS", "GST", "GLL", "PUBX00", "Satellite",
 ]
@@ -94,6 +99,13 @@ YEAR_MAX = 2199
 #: Plausible speed magnitude (horizontal or vertical), m/s: an orbit's speed relative
 #: to the rotating Earth stays below ~8 km/s in LEO and the escape speed is 11.2 km/s.
 SPEED_MAX_M_S = 20_000.0
+#: Largest GGA quality indicator: NMEA 0183 v4.11 defines 0 invalid, 1 GPS (SPS), 2 DGPS,
+#: 3 PPS, 4 RTK fixed, 5 RTK float, 6 estimated (dead reckoning), 7 manual input,
+#: 8 simulator; anything else is not a fix quality.
+GGA_QUALITY_MAX = 8
+#: Largest "satellites in use" count: NMEA 0183 GGA/GNS define the field as two digits
+#: (``xx``, 00..12 in the original standard, wider with multi-GNSS receivers), so 99.
+SATS_USED_MAX = 99
 
 _NAN = math.nan
 # feed() checksums the lines of a buffer with one prefix-XOR numpy pass when it holds
@@ -290,10 +302,38 @@ def _float_or_nan(f: bytes) -> float:
 
 
 def _int_or(f: bytes, default: int) -> int:
-    try:
-        return int(f)
-    except ValueError:
-        return default
+    """Plain ASCII digits -> int, anything else (empty, '1_0', ' 1', '+1') -> ``default``."""
+    return int(f) if f.isdigit() else default
+
+
+def _count(f: bytes, name: str, hi: int, lo: int = 0) -> int:
+    """An integer field: plain ASCII digits in [lo, hi]; -1 when empty; else
+    ValueError(name). (``bytes.isdigit`` is ASCII-only; ``int()`` alone would also
+    accept '1_0', ' 1', '+1' and '-1'.)"""
+    if not f:
+        return -1
+    if not f.isdigit() or len(f) > 9:
+        raise ValueError(name)
+    v = int(f)
+    if not lo <= v <= hi:
+        raise ValueError(name)
+    return v
+
+
+def _required_count(f: bytes, name: str, hi: int, lo: int = 0) -> int:
+    """:func:`_count` for a mandatory field: empty is ValueError(name) too."""
+    if not f:
+        raise ValueError(name)
+    return _count(f, name, hi, lo)
+
+
+def _hex_id(f: bytes, name: str) -> int:
+    """NMEA 4.10+ GNSS system / signal ID: one hex digit; -1 when empty."""
+    if not f:
+        return -1
+    if len(f) != 1 or f not in b"0123456789ABCDEFabcdef":
+        raise ValueError(name)
+    return int(f, 16)
 
 
 def _num(f: bytes, name: str) -> float:
@@ -540,10 +580,9 @@ def _get(fields: list, i: int) -> bytes:
 def _gga(f, t, ok):
     if len(f) < 10:
         raise ValueError("too few fields")
-    q = f[6]
-    n = f[7]
     return _new(GGA, (t, _tod(f[1]), _lat(f[2], f[3]), _lon(f[4], f[5]),
-               int(q) if q else -1, int(n) if n else -1,
+               _count(f[6], "fix quality", GGA_QUALITY_MAX),
+               _count(f[7], "satellites used", SATS_USED_MAX),
                _nonneg(f[8], "hdop"), _alt(f[9]),
                _sep(f[11]) if len(f) > 11 else _NAN,
                _nonneg(f[13], "dgps age") if len(f) > 13 else _NAN, ok))
@@ -593,14 +632,11 @@ def _gsa(f, t, ok):
     n = len(f)
     if n < 18:
         raise ValueError("too few fields")
-    m = f[2]
-    mode = int(m) if m else -1
-    if m and not 1 <= mode <= 3:
-        raise ValueError("fix mode")
+    mode = _count(f[2], "fix mode", 3, 1)
     sid = f[18] if n > 18 else b""
     return _new(GSA, (t, f[1].decode("ascii", "replace"), mode, tuple(f[3:15]),
                _nonneg(f[15], "pdop"), _nonneg(f[16], "hdop"),
-               _nonneg(f[17], "vdop"), int(sid, 16) if sid else -1, ok))
+               _nonneg(f[17], "vdop"), _hex_id(sid, "system id"), ok))
 
 
 def _gsv(f, t, ok):
@@ -609,14 +645,15 @@ def _gsv(f, t, ok):
         raise ValueError("too few fields")
     extra = (n - 4) & 3
     if extra == 1:  # NMEA 4.10 signal ID after the satellite blocks
-        sid = int(f[-1], 16) if f[-1] else -1
+        sid = _hex_id(f[-1], "signal id")
         n -= 1
     elif extra == 0:
         sid = -1
     else:
         raise ValueError("satellite block")
-    v = f[3]
-    return _new(GSV, (t, int(f[1]), int(f[2]), int(v) if v else -1, tuple(f[4:n]), sid, ok))
+    return _new(GSV, (t, _required_count(f[1], "number of messages", 999_999_999),
+                      _required_count(f[2], "message number", 999_999_999),
+                      _count(f[3], "satellites in view", 999_999_999), tuple(f[4:n]), sid, ok))
 
 
 def _zda(f, t, ok):
@@ -635,15 +672,17 @@ def _zda(f, t, ok):
         date = None
     zh = _get(f, 5)
     zm = _get(f, 6)
-    return _new(ZDA, (t, _tod(f[1]), date, int(zh) if zh else 0, int(zm) if zm else 0, ok))
+    # Local zone hours -13..+13 (a minus sign, never a plus, as in the gpsd logs), minutes 0..59.
+    h = -_count(zh[1:], "zone", 13) if zh[:1] == b"-" and len(zh) > 1 else _count(zh, "zone", 13)
+    return _new(ZDA, (t, _tod(f[1]), date, 0 if not zh else h,
+                      max(_count(zm, "zone", 59), 0), ok))
 
 
 def _gns(f, t, ok):
     if len(f) < 10:
         raise ValueError("too few fields")
-    n = f[7]
     return _new(GNS, (t, _tod(f[1]), _lat(f[2], f[3]), _lon(f[4], f[5]),
-               f[6].decode("ascii", "replace"), int(n) if n else -1,
+               f[6].decode("ascii", "replace"), _count(f[7], "satellites used", SATS_USED_MAX),
                _nonneg(f[8], "hdop"), _alt(f[9]),
                _sep(f[10]) if len(f) > 10 else _NAN,
                _nonneg(f[11], "dgps age") if len(f) > 11 else _NAN, ok))
@@ -674,10 +713,10 @@ def _pubx00(f, t, ok):
          _track(f[12]), _speed(f[13], 1.0, -SPEED_MAX_M_S), _nonneg(f[14], "diff age"),
          _nonneg(f[15], "hdop"), _nonneg(f[16], "vdop"), _nonneg(f[17], "tdop")]
     sp = v[2]
-    n = f[18]
+    n = _count(f[18], "satellites used", SATS_USED_MAX)
     return _new(PUBX00, (_tod(f[2]), _lat(f[3], f[4]), _lon(f[5], f[6]),
                   _alt(f[7]), f[8].decode("ascii", "replace"),
-                  v[0], v[1], sp, v[3], v[4], v[5], v[6], v[7], v[8], int(n) if n else -1, ok))
+                  v[0], v[1], sp, v[3], v[4], v[5], v[6], v[7], v[8], n, ok))
 
 
 _DECODERS = {b"GGA": _gga, b"RMC": _rmc, b"VTG": _vtg, b"GSA": _gsa, b"GSV": _gsv,

@@ -436,6 +436,22 @@ def test_implausible_fields_never_reach_the_fix():
     assert fixes == [] and rx.counters.reasons == {"RMC: time": 1}
 
 
+
+def test_gga_quality_and_satellite_count_out_of_range_or_not_digits_never_reach_the_fix():
+    rmc = "GPRMC,120000.00,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A"
+    gga = "GPGGA,120000.00,4807.038,N,01131.000,E,{},{},0.9,545.4,M,46.9,M,,"
+    for q, n, reason in (("9", "08", "GGA: fix quality"), ("+1", "08", "GGA: fix quality"),
+                         ("1", "100", "GGA: satellites used"), ("1", "1_0", "GGA: satellites used"),
+                         ("1", " 8", "GGA: satellites used")):
+        (f,), rx = _run(_stream(gga.format(q, n), rmc))
+        assert rx.counters.reasons == {reason: 1}, (q, n, rx.counters.reasons)
+        # the fix comes from the RMC alone: no GGA quality, count, height
+        assert (f.quality, f.sats_used) == (-1, -1), (q, n)
+        assert not f.flags & FixFlags.ALT_HAE
+    (f,), rx = _run(_stream(gga.format("8", "99"), rmc))
+    assert rx.counters.malformed == 0 and (f.quality, f.sats_used) == (8, 99)
+
+
 def test_no_checksum_flagged_and_untimed_epochs_counted():
     s = (_epoch("131519")[1]).encode()
     fixes, rx = _run(b"$" + s + b"\r\n")

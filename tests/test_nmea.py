@@ -191,6 +191,63 @@ def test_plausibility_bounds_keep_legitimate_edge_values():
     assert one(b"GPRMC,120000.,A,4807.038,N,01131.000,E,0.0,0.0,010625,,,A").tod_ms == 43_200_000
 
 
+
+_GGA_QN = b"$GPGGA,123519,4807.038,N,01131.000,E,{q},{n},0.9,545.4,M,46.9,M,,"
+
+
+@pytest.mark.parametrize("line, reason", [
+    # Integer fields are plain ASCII digits: Python's int() would take all of these.
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b"1_0"), "GGA: satellites used"),
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b" 8"), "GGA: satellites used"),
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b"+8"), "GGA: satellites used"),
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b"-1"), "GGA: satellites used"),
+    (_GGA_QN.replace(b"{q}", b"+1").replace(b"{n}", b"08"), "GGA: fix quality"),
+    (_GGA_QN.replace(b"{q}", b"1 ").replace(b"{n}", b"08"), "GGA: fix quality"),
+    (b"$GPGSA,A,+3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1", "GSA: fix mode"),
+    (b"$GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1,0x1", "GSA: system id"),
+    (b"$GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1,_1", "GSA: system id"),
+    (b"$GPGSV,1,1,0_4,01,40,083,46,02,17,308,41", "GSV: satellites in view"),
+    (b"$GPGSV,+1,1,04,01,40,083,46,02,17,308,41", "GSV: number of messages"),
+    (b"$GPGSV,1, 1,04,01,40,083,46,02,17,308,41", "GSV: message number"),
+    (b"$GPGSV,1,1,04,01,40,083,46,02,17,308,41,+1", "GSV: signal id"),
+    (b"$GPZDA,120000.00,01,06,2025,+1,00", "ZDA: zone"),
+    (b"$GPZDA,120000.00,01,06,2025,00,0_0", "ZDA: zone"),
+    (b"$GPZDA,120000.00,01,06,2025,14,00", "ZDA: zone"),
+    (b"$GPGNS,123519,4807.038,N,01131.000,E,AN,1_2,0.9,545.4,46.9,,", "GNS: satellites used"),
+    (b"$PUBX,00,123519,4807.038,N,01131.000,E,545.4,G3,2.1,2.0,0.0,0.0,0.0,,0.9,1.1,0.8,+8,0,0",
+     "PUBX: satellites used"),
+    # GGA ranges: quality indicator 0..8 (NMEA 0183), satellites used 0..99 (two digits).
+    (_GGA_QN.replace(b"{q}", b"9").replace(b"{n}", b"08"), "GGA: fix quality"),
+    (_GGA_QN.replace(b"{q}", b"12").replace(b"{n}", b"08"), "GGA: fix quality"),
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b"100"), "GGA: satellites used"),
+    (_GGA_QN.replace(b"{q}", b"1").replace(b"{n}", b"99999999999999999999"),
+     "GGA: satellites used"),
+])
+def test_integer_fields_strict_and_in_range(line, reason):
+    r = NmeaReader()
+    line = line + b"*" + f"{_xor(line[1:]):02X}".encode() + b"\r\n"
+    assert r.feed(line) == []
+    assert r.counters.malformed == 1
+    assert r.counters.reasons == {reason: 1}, r.counters.reasons
+
+
+def test_integer_fields_at_their_bounds_decode():
+    def one(body: bytes):
+        return parse_sentence(b"$" + body + b"*" + f"{_xor(body):02X}".encode())
+    g = one(_GGA_QN[1:].replace(b"{q}", b"8").replace(b"{n}", b"99"))
+    assert (g.quality, g.sats_used) == (8, 99)
+    g = one(_GGA_QN[1:].replace(b"{q}", b"0").replace(b"{n}", b"00"))
+    assert (g.quality, g.sats_used) == (0, 0)
+    g = one(_GGA_QN[1:].replace(b"{q}", b"").replace(b"{n}", b""))
+    assert (g.quality, g.sats_used) == (-1, -1)
+    z = one(b"GPZDA,120000.00,01,06,2025,-05,30")  # zone hours may be negative (gpsd logs)
+    assert (z.zone_h, z.zone_min) == (-5, 30)
+    v = one(b"GPGSV,3,3,09,01,40,083,46,B")  # NMEA 4.10 signal ID is one hex digit
+    assert (v.n_msgs, v.msg_num, v.sats_in_view, v.signal_id) == (3, 3, 9, 11)
+    a = one(b"GNGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1,F")
+    assert (a.fix_mode, a.system_id) == (3, 15)
+
+
 # ------------------------------------------------------------------ pynmea2 cross-check
 
 def _ms(t: dt.time | None) -> int:
