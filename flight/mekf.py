@@ -2127,8 +2127,8 @@ def _floats_checked(x, n: int) -> tuple:
 def _float(x) -> float:
     """A time or a sigma as a float; NaN when it is not a real number (None, text, a
     bool, an array: rejected as INVALID)."""
-    if type(x) is float:
-        return x
+    if isinstance(x, float):  # float, numpy.float64 (a float subclass): the fast C check
+        return float(x)
     if isinstance(x, numbers.Real) and not isinstance(x, bool):
         return float(x)
     return math.nan
