@@ -356,44 +356,35 @@ def _nonneg(f: bytes, name: str) -> float:
     return x
 
 
-def _speed(f: bytes, scale: float, lo: float = 0.0) -> float:
-    """A speed field times ``scale`` (to m/s) in [lo, SPEED_MAX_M_S]; NaN when empty."""
+def _in_range(f: bytes, lo: float, hi: float, name: str, scale: float = 1.0) -> float:
+    """A number times ``scale`` within [lo, hi]; NaN when empty; ValueError(name) outside
+    (also for nan/inf, which fail the comparison)."""
     if not f:
         return _NAN
     x = float(f) * scale
-    if not lo <= x <= SPEED_MAX_M_S:
-        raise ValueError("speed")
+    if not lo <= x <= hi:
+        raise ValueError(name)
     return x
+
+
+def _speed(f: bytes, scale: float, lo: float = 0.0) -> float:
+    """A speed field times ``scale`` (to m/s) in [lo, SPEED_MAX_M_S]; NaN when empty."""
+    return _in_range(f, lo, SPEED_MAX_M_S, "speed", scale)
 
 
 def _alt(f: bytes) -> float:
     """A height in [ALT_MIN_M, ALT_MAX_M] (module docstring); NaN when empty."""
-    if not f:
-        return _NAN
-    x = float(f)
-    if not ALT_MIN_M <= x <= ALT_MAX_M:
-        raise ValueError("altitude")
-    return x
+    return _in_range(f, ALT_MIN_M, ALT_MAX_M, "altitude")
 
 
 def _sep(f: bytes) -> float:
     """A geoid separation within +-GEOID_SEP_MAX_M; NaN when empty."""
-    if not f:
-        return _NAN
-    x = float(f)
-    if not -GEOID_SEP_MAX_M <= x <= GEOID_SEP_MAX_M:
-        raise ValueError("geoid separation")
-    return x
+    return _in_range(f, -GEOID_SEP_MAX_M, GEOID_SEP_MAX_M, "geoid separation")
 
 
 def _track(f: bytes, name: str = "track") -> float:
     """A course in [0, 360] degrees; NaN when empty."""
-    if not f:
-        return _NAN
-    x = float(f)
-    if not 0.0 <= x <= 360.0:
-        raise ValueError(name)
-    return x
+    return _in_range(f, 0.0, 360.0, name)
 
 
 class ZDA(NamedTuple):
