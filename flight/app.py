@@ -77,7 +77,7 @@ from flight.health import Health
 from flight.magcal import MagCorrection, MagStatus
 from flight.mekf import BLOCK_SIZES, Meas, Mekf, MekfStatus
 from flight.mekf_config import BLOCK_NAMES
-from flight.param_guard import PLAUSIBLE_SIGMAS, ParamGuard, Upset
+from flight.param_guard import ParamGuard, Upset
 from flight.telemetry_types import GPS_FIX_2D, GPS_FIX_3D, GPS_FIX_NONE, NavSnapshot
 from flight.timesys import Epoch
 from flight.watchdog import Notifier
@@ -710,28 +710,10 @@ class App:
                              AppEvent.PARAMS_REPAIRED, int(ok))
         mk = self.mekf
         if bad & ~_PARAM_CRC and self.initialized and not (int(mk.status) & _NO_INVARIANTS):
-            # the re-initialisation keeps the sensor-error estimates: an implausible one
-            # (a flipped exponent) would stay, and propagate NaN into the new state
-            self._reset_implausible_sensor_errors()
+            # the filter's restart request resets implausible sensor-error estimates itself
+            # (a flipped exponent would otherwise stay and propagate NaN into the new state)
             self._request_filter_reinit()
             c["upset_reinits"] += 1
-
-    def _reset_implausible_sensor_errors(self) -> None:
-        """Sensor-error blocks beyond PLAUSIBLE_SIGMAS prior sigmas go back to nominal (0):
-        the re-initialisation keeps sensor errors, so an exponent flip there would stay."""
-        mk = self.mekf
-        st = mk.state()
-        changed = False
-        for b in BLOCK_NAMES:
-            if b not in mk.index:
-                continue
-            lim = PLAUSIBLE_SIGMAS * np.sqrt(mk.P0_diag[mk.index[b]])
-            x = st[b]
-            if np.any((np.abs(x) > lim) & (lim > 0.0)) or not np.all(np.isfinite(x)):
-                x[:] = 0.0
-                changed = True
-        if changed:
-            mk.restore_state(st)
 
     def _request_filter_reinit(self) -> None:
         """Ask the filter to restart from the next position, velocity and attitude.

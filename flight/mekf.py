@@ -1835,8 +1835,12 @@ class Mekf:
         self._request_reinit()
 
     def _request_reinit(self) -> None:
+        """Start collecting the restart's position, velocity and attitude. Implausible
+        sensor-error estimates are reset now, not at the restart: the strapdown carries the
+        taken attitude with the corrected gyro until the third measurement is in."""
         self._st |= _REINIT
         self._reinit_have[0] = self._reinit_have[1] = self._reinit_have[2] = False
+        self._reinit_sensor_errors()
 
     def _reinit_take(self, which: int, value, t_meas: float) -> bool:
         """While re-initialising, take position / velocity / attitude directly.
@@ -1848,9 +1852,9 @@ class Mekf:
         the attitude is taken as given (inertial) into the state, where the
         strapdown carries it with the gyro from then on. Once all three are in,
         position and velocity are carried from their measurement times to the
-        filter time (:meth:`_reinit_carry`), P is reset to P0, implausible
-        sensor-error estimates are reset to nominal (:meth:`_reinit_sensor_errors`),
-        and the filter resumes. Returns True when the measurement was consumed.
+        filter time (:meth:`_reinit_carry`), P is reset to P0 and the filter
+        resumes (implausible sensor-error estimates were reset at the request,
+        :meth:`_reinit_sensor_errors`). Returns True when the measurement was consumed.
         """
         if not (self._st & _REINIT):
             return False
@@ -1877,7 +1881,6 @@ class Mekf:
             self.r[:] = self._reinit_r
             self.v[:] = self._reinit_v
             self._reinit_carry()
-            self._reinit_sensor_errors()
             self._reset_covariance()
             self._have_prev = False
             self.counters["reinitializations"] += 1
@@ -1885,7 +1888,7 @@ class Mekf:
         return True
 
     def _reinit_sensor_errors(self) -> None:
-        """At a restart, reset the sensor-error and measurement-bias estimates that cannot
+        """When a restart is requested, reset the sensor-error and measurement-bias estimates that cannot
         be right; keep the others (they carry what the filter had learnt).
 
         Reset to nominal (zero): a block with a non-finite element or an element

@@ -170,13 +170,7 @@ def _apply_flip(mk, spec: tuple) -> None:
 
 def _app_recovery(mk) -> None:
     """The App's action on a state / covariance upset (flight/app.py task_guard_check):
-    implausible sensor-error estimates back to nominal, then ``Mekf.request_reinit()``.
-    The App's own method is called on a stand-in holding only the filter."""
-    from types import SimpleNamespace
-
-    from flight.app import App
-
-    App._reset_implausible_sensor_errors(SimpleNamespace(mekf=mk))
+    ``Mekf.request_reinit()``, which also resets implausible sensor-error estimates."""
     mk.request_reinit()
 
 
