@@ -14,7 +14,8 @@ Topology: ONE table, :meth:`App.rate_table` (divisors from ``[rates]``)::
     telemetry    10 Hz   nav_snapshot -> telemetry
     health       10 Hz   health (heartbeats, SAFE mode, watchdog)
     checkpoint    1 Hz   checkpoint (writes every checkpoint.period_s)
-    guard       100 Hz   guard_seal (upset guard, frame end)
+    guard       100 Hz   guard_seal (the App's scalar seal, frame end; the filter is
+                         sealed at each operation's exit, verified at the next entry)
 
 Time. The IMU samples carry the monotonic sensor clock (``t_mono``). The
 filter clock is seconds since the filter epoch (a UTC instant, TAI-uniform),

@@ -66,18 +66,22 @@ class AttitudeTask:
             self.counters["triad_failures"] += 1
             if (self.initialized and sched.action(st) == Action.MAGNETOMETER
                     and not int(mk.status) & _REINIT):
+                self._filter_enter()
                 if sched.update_magnetometer(mk, self.att_meas, t_f, self._mag_body):
                     self.counters["mag_vector_updates"] += 1
                 else:
                     self.counters["mag_vector_rejected"] += 1
+                self._filter_leave()
             return
         if not self.initialized:
             self._cold_initialize(t_f)
             return
+        self._filter_enter()
         if mk.update_quaternion(t_f, self._q_gcrf, "inertial", cov_rad2=self._p_att):
             self.counters["quat_updates"] += 1
         else:
             self.counters["quat_rejected"] += 1
+        self._filter_leave()
 
     def _eclipse_event(self, transition: int, t_f: float) -> None:
         """ECLIPSE_ENTRY / ECLIPSE_EXIT events of an eclipse transition (not per frame)."""
@@ -117,6 +121,7 @@ class AttitudeTask:
                 r_i = r_i + v_i * dt + 0.5 * a_i * dt * dt
                 v_i = v_i + a_i * dt
         mk.initialize(t_f, r_i, v_i, self._q_gcrf)
+        self._filter_leave()
         self._prop_t = math.nan  # the App's copy of the filter time starts again
         self.initialized = True
         self.events.emit(self.clock.now_ns(), int(Severity.INFO), AppEvent.FILTER_INITIALIZED, 0)

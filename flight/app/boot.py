@@ -116,6 +116,7 @@ class Boot:
         for k in ("r", "v", "q", "P"):  # exactly as saved (initialize() re-normalises q)
             state[k] = payload[k]
         mk.restore_state(state)
+        self._filter_leave()
         gap_s = (self.wall_clock_ns() - saved_t_ns) / 1e9
         self._set_offset(payload["t_s"] + max(gap_s, 0.0) - self.now_s())
         self._prop_t = math.nan

@@ -141,9 +141,13 @@ class GpsTasks:
         # state carried back along its acceleration), so the fix goes in as taken.
         # A fix stamped a little after the filter time (clock-offset noise) is
         # fused at the filter time.
+        self._filter_enter()
         t_m = min(t_fix, mk.t_s)
         if mk.update_gps_position(t_m, self._r_fix_ecef):
             self.counters["pos_updates"] += 1
-        if have_vel and mk.update_gps_velocity(t_m, self._v_fix_ecef,
-                                               horizontal_only=horizontal_only):
-            self.counters["vel_updates"] += 1
+        self._filter_leave()
+        if have_vel:
+            self._filter_enter()
+            if mk.update_gps_velocity(t_m, self._v_fix_ecef, horizontal_only=horizontal_only):
+                self.counters["vel_updates"] += 1
+            self._filter_leave()

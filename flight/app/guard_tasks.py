@@ -1,6 +1,8 @@
 """The upset guard's tasks of the App: ``guard_check`` at the frame start (seals of the
 filter parameters and the App's scalars, time plausibility, invariants) and
-``guard_seal`` at the frame end, and the response to an upset (repair, clock
+``guard_seal`` at the frame end (the App's scalars; the filter is sealed at each of its
+operations' exit, :meth:`GuardTasks._filter_leave`, and verified at the next entry,
+:meth:`GuardTasks._filter_enter`), and the response to an upset (repair, clock
 restart, filter re-initialisation). A mixin of :class:`flight.app.app.App`.
 """
 
@@ -52,12 +54,39 @@ class GuardTasks:
             self._on_upset(bad, app_seal == 3)
 
     def task_guard_seal(self) -> None:
-        """Frame end: seal the state, covariance and steering scalars the frame's tasks
-        produced (the filter's and the App's own)."""
-        if self.guard is not None:
-            self.guard.seal()
-            if self._app_seal is not None:
-                self._app_seal.seal()
+        """Frame end: seal the App's steering scalars the frame's tasks produced. The
+        filter is not sealed here: its seal is the one its last operation (or the last
+        legitimate write) left (:meth:`_filter_leave`), so a flip after that operation,
+        in the rest of this frame or between frames, breaks it and the next frame start
+        (or the next operation's entry) sees it."""
+        if self.guard is not None and self._app_seal is not None:
+            self._app_seal.seal()
+
+    def _filter_enter(self) -> None:
+        """Entry of a filter operation (propagate, the GPS updates, the attitude update):
+        the state, covariance, working arrays and steering scalars must be as the previous
+        operation's exit (or the last legitimate write) sealed them. A flip between two
+        operations inside a frame is thus found at the next one, not ~25 GPS rejections
+        later (issue 18); it is handled as at the frame start (:meth:`_on_upset`: a scalar
+        is restored from the sealed copy, a state or covariance upset re-initialises).
+        Also the unit norm of q (``ParamGuard.unit_quaternion``): a quaternion element
+        flipped inside the previous operation, after its work and before its exit seal,
+        is sealed, but leaves q off the unit sphere. Cyclic path: two CRCs, a pack and
+        four products, no allocation."""
+        g = self.guard
+        if g is not None:
+            bad = g.verify()
+            if self.initialized and not (int(self.mekf.status) & _NO_INVARIANTS):
+                bad |= g.unit_quaternion()  # (a restart replaces q: not judged then)
+            if bad:
+                self._on_upset(bad)
+
+    def _filter_leave(self) -> None:
+        """Exit of a filter operation, or of a legitimate write to the filter (restart
+        request, initialisation, restore, rate-estimate restart): seal what it left."""
+        g = self.guard
+        if g is not None:
+            g.seal()
 
     def _on_upset(self, bad: int, app_unrepaired: bool = False) -> None:
         """The documented recovery (docs/faults.md): parameters from the sealed reference
@@ -66,7 +95,14 @@ class GuardTasks:
         seal itself); a filter time or clock offset inconsistent with the executive clock,
         or a scalar upset the seal could not undo, restarts the filter from the next fix +
         TRIAD with a fresh clock offset (the time itself is what is wrong); an implausible
-        rate-estimate state restarts that estimate. Fault path: allocation allowed."""
+        rate-estimate state restarts that estimate. Fault path: allocation allowed. The
+        filter is sealed again after the action (its writes are legitimate)."""
+        try:
+            self._upset_action(bad, app_unrepaired)
+        finally:
+            self._filter_leave()
+
+    def _upset_action(self, bad: int, app_unrepaired: bool) -> None:
         c = self.counters
         c["upsets_detected"] += 1
         self._upset_t = self.now_s()
@@ -124,3 +160,4 @@ class GuardTasks:
         if req is None:
             req = mk._request_reinit
         req()
+        self._filter_leave()

@@ -103,7 +103,16 @@ class ImuTasks:
         s = self.sample
         t = s.t_s + self.offset_s
         mk = self.mekf
+        self._filter_enter()
+        g = self.guard
+        if g is not None:
+            g.motion_begin()
         st = int(mk.propagate(t, s.gyro_rad_s, s.accel_m_s2))
+        if g is not None and not st & _NOT_PROPAGATED:
+            bad = g.motion_plausible()  # a flip inside the propagate's work (docs/faults.md)
+            if bad:
+                self._on_upset(bad)
+        self._filter_leave()
         if st & _NOT_PROPAGATED:
             if st & (_REINIT | int(MekfStatus.NOT_INITIALIZED)):
                 self._prop_t = math.nan

@@ -114,12 +114,14 @@ APP_SCALARS = ("offset_s", "_offset_copy", "_offset_t", "_sync_gap_s", "initiali
                "_guard_frame", "_guard_inv_every", "_upset_t", "_repair_failed", "_fix_t_filter",
                "_mag_t", "_last_ckpt_t", "_missed", "_good_fix_rx_t", "_fix_rx_t", "gps_stale",
                "_gyro_suspect", "_fix_new", "_imu_fresh", "_mag_last_ok", "_jd_ut1_0", "_year0",
-               "_gps_sow0", "_gps_week0")
+               "_gps_sow0", "_gps_week0", "att_schedule.in_eclipse", "att_schedule.entry_t_s",
+               "att_schedule.use_magnetometer")
 """The App's own steering values under its scalar seal (issue 18): the sensor-to-filter
 clock offset, the initialised flag, the guard's period and phase, the times the tasks
 gate on, the filter epoch's UT1 date, decimal year and GPS week / seconds (the field
-model and the telemetry time). Sealed at the frame end with the filter, verified at the
-next frame start."""
+model and the telemetry time), and the attitude schedule's eclipse state (which update
+the attitude epochs take, and the eclipse events). Sealed at the frame end, verified at
+the next frame start."""
 _TIME_AHEAD_S = 1.0
 """Filter time allowed ahead of the executive clock (now + offset): the offset estimator
 only lowers the clock by its leak (2e-4 s/s) between fixes, a fix raises it."""

@@ -25,11 +25,19 @@ found:
 Use by the application, each frame (``flight/app/app.py`` ``task_guard_check`` /
 ``task_guard_seal``; the fault campaign ``python -m hil faults --campaign seu`` drives it too)::
 
-    bad = guard.verify() | guard.invariants() | guard.check()
+    bad = guard.verify() | guard.invariants() | guard.check()     # frame start
     if bad & Upset.PARAM_CRC: guard.repair()
     if bad & ~Upset.PARAM_CRC: request a filter re-initialisation (or restore the checkpoint)
-    ... filter work of the frame ...
-    guard.seal()
+    for each filter operation of the frame (propagate, GPS updates, attitude update):
+        bad = guard.verify()        # entry: as the last operation's exit sealed it?
+        ... the operation ...
+        guard.seal()                # exit (also after every legitimate write: restart
+                                    # requests, initialisation, restore)
+
+A flip between two operations, in the rest of the frame or between frames thus breaks
+the seal and is seen at the next operation or frame start; only a flip inside an
+operation (after its entry check, before its exit seal) is sealed, and is left to the
+invariants. The App does this (``_filter_enter`` / ``_filter_leave``).
 
 The parameter CRC is zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926
 for "123456789"). The state seal, ~14 kB twice per 100 Hz frame, is CRC-32C
@@ -53,6 +61,7 @@ from operator import attrgetter
 
 import numpy as np
 
+from flight.fsw.scalar_seal import ScalarSeal
 from flight.nav.mekf import Mekf
 
 try:
@@ -94,6 +103,11 @@ P_MAX_PRIOR_RATIO = 1e6
 """A restored variance above this times its prior (1000 prior sigmas) is implausible (a
 coast of hours grows the position variance by ~1e3)."""
 
+G_MAX_M_S2 = 12.0
+"""Largest gravitational acceleration at a plausible radius (mu / r^2 = 11.1 m/s^2 at the
+6.0e6 m of R_RANGE_M), with margin: with the accelerometer's range it bounds a propagate's
+motion (:meth:`ParamGuard.motion_plausible`)."""
+
 RATE_MAX_RAD_S = 100.0
 """A rate-estimate mean beyond this (no MEMS gyro measures it: 5700 deg/s) is an upset."""
 
@@ -125,88 +139,7 @@ class Upset(IntFlag):
     SCALAR_SEAL = 1 << 7  # a sealed scalar changed between frames (restored from the seal)
     IMPLAUSIBLE_TIME = 1 << 8  # filter time or clock offset inconsistent with the executive clock
     IMPLAUSIBLE_SCALAR = 1 << 9  # the rate-estimate state out of its range
-
-
-class ScalarSeal:
-    """Seal of an object's scalar attributes between frames, with the sealed copy kept.
-
-    :meth:`seal` packs the attributes (float64, int64 or bool, by their type at
-    construction) into a buffer and records its CRC; :meth:`verify` packs them again
-    and compares the bytes. On a difference the sealed copy, if its own CRC still
-    holds, is written back (:meth:`verify` returns True and ``repairs`` counts it): a
-    single upset of either the live value or the copy is thus detected, and one of the
-    live value is undone exactly. ``last_damaged`` names the first attribute found
-    different. Allocation: the transient tuple of the attribute values only.
-    """
-
-    def __init__(self, obj, names) -> None:
-        self.obj = obj
-        self.names = tuple(names)
-        self._get = attrgetter(*self.names)
-        self._build()
-        self._crc = 0
-        self._have = False
-        self.repairs = 0
-        self.detections = 0
-        self.last_damaged = ""
-
-    def _build(self) -> None:
-        """The packing format from the attributes' current types."""
-        fmt = "="
-        for n in self.names:
-            v = getattr(self.obj, n)
-            fmt += "?" if type(v) is bool else ("q" if type(v) is int else "d")
-        self._st = struct.Struct(fmt)
-        if len(getattr(self, "_sealed", b"")) != self._st.size:
-            self._sealed = bytearray(self._st.size)
-            self._now = bytearray(self._st.size)
-
-    def _pack(self, buf: bytearray) -> None:
-        v = self._get(self.obj)
-        self._st.pack_into(buf, 0, *(v if len(self.names) > 1 else (v,)))
-
-    def seal(self) -> None:
-        try:
-            self._pack(self._sealed)
-        except (struct.error, TypeError, OverflowError):  # a type changed in the frame
-            self._build()
-            try:
-                self._pack(self._sealed)
-            except (struct.error, TypeError, OverflowError):  # an int beyond 64 bits
-                self._have = False  # nothing to seal: the plausibility checks judge it
-                return
-        self._crc = zlib.crc32(self._sealed)
-        self._have = True
-
-    def verify(self) -> int:
-        """0 when unchanged since :meth:`seal`; else 1 when restored from the sealed
-        copy, 2 when the sealed copy itself was hit (live values kept), 3 when both
-        differ from the seal's CRC (nothing trustworthy: the caller restarts)."""
-        if self.last_damaged:
-            self.last_damaged = ""  # names this verify's finding only
-        if not self._have:
-            return 0
-        try:
-            self._pack(self._now)
-        except (struct.error, TypeError, OverflowError):  # an int attribute turned float
-            self._now[0] ^= 0xFF  # force the mismatch path
-        if self._now == self._sealed:
-            return 0
-        self.detections += 1
-        vals = self._st.unpack_from(self._sealed)
-        for i, n in enumerate(self.names):
-            if getattr(self.obj, n) != vals[i] and not (vals[i] != vals[i]):
-                self.last_damaged = n
-                break
-        if zlib.crc32(self._sealed) == self._crc:
-            for n, v in zip(self.names, vals, strict=True):
-                setattr(self.obj, n, v)
-            self.repairs += 1
-            return 1
-        if zlib.crc32(self._now) == self._crc:
-            self._sealed[:] = self._now
-            return 2
-        return 3
+    IMPLAUSIBLE_MOTION = 1 << 10  # a propagate moved r or v more than any acceleration can
 
 
 def _param_arrays(mk: Mekf) -> list[np.ndarray]:
@@ -300,6 +233,11 @@ class ParamGuard:
         self._rate_max = RATE_MAX_RAD_S
         self._rate_n_max = 2.0 * max(mk.rate_memory_s / mk.dt_nominal_s, 1.0) + 1.0
         self._xabs = np.zeros(n)
+        self._xs_rv = mk._xs[0:6]  # view: r, v
+        self._rv0 = np.zeros(6)
+        self._t0 = 0.0
+        # largest inertial acceleration: the accelerometer's plausible range plus gravity
+        self._a_max = float(np.sqrt(mk._max_f2)) + G_MAX_M_S2
         self._xgt = np.zeros(n, dtype=bool)
         self._seal = 0
         self._sealed = False
@@ -371,6 +309,49 @@ class ParamGuard:
             bad |= Upset.SCALAR_SEAL
             self.scalar_unrepaired = sv == 3
         return self._count(bad)
+
+    def unit_quaternion(self) -> int:
+        """``Upset.NON_UNIT_Q`` when | |q|^2 - 1 | > 1e-6 (every filter operation leaves q
+        normalised): at each operation's entry, so a quaternion element flipped inside
+        the previous operation (after its work, before its exit seal, where the seal
+        cannot see it) is caught before the next operation renormalises it into a wrong
+        attitude. Four multiplications, no allocation."""
+        q = self.mk.q
+        q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+        if abs(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3 - 1.0) <= 1e-6:
+            return 0
+        return self._count(int(Upset.NON_UNIT_Q))
+
+    def motion_begin(self) -> None:
+        """Before a propagate: the position, velocity and time it starts from (copied into
+        preallocated scratch)."""
+        np.copyto(self._rv0, self._xs_rv)
+        self._t0 = self.mk.t_s
+
+    def motion_plausible(self) -> int:
+        """After a propagate (call only when it propagated): ``Upset.IMPLAUSIBLE_MOTION``
+        unless ``|v1 - v0| <= 2 a dt`` and ``|r1 - r0 - v0 dt| <= a dt^2`` (+ 1e-6), with
+        ``a`` the accelerometer's plausible range plus G_MAX_M_S2 and ``dt`` the filter time
+        the propagate advanced: in an inertial frame ``dv = integral of (gravity + A^T f)``
+        and ``dr - v0 dt = integral of dv``, so any integrator stays inside twice the
+        kinematic bound. A position, velocity element flipped inside the propagate (after
+        its work, before its exit seal, where the seal cannot see it) moves them by far
+        more (a mantissa bit 34 of r is 16 m, a velocity sign flip 15 km/s; the bounds at
+        10 ms are ~2e-2 m and ~4 m/s). Floats only, no lasting allocation."""
+        mk = self.mk
+        dt = mk.t_s - self._t0
+        if not dt > 0.0:
+            return 0
+        r0, r1, r2, v0, v1, v2 = self._rv0.tolist()
+        x0, x1, x2, u0, u1, u2 = self._xs_rv.tolist()
+        a = self._a_max
+        lv = 2.0 * a * dt + 1e-6
+        lr = a * dt * dt + 1e-6
+        d0, d1, d2 = u0 - v0, u1 - v1, u2 - v2
+        e0, e1, e2 = x0 - r0 - v0 * dt, x1 - r1 - v1 * dt, x2 - r2 - v2 * dt
+        if d0 * d0 + d1 * d1 + d2 * d2 <= lv * lv and e0 * e0 + e1 * e1 + e2 * e2 <= lr * lr:
+            return 0
+        return self._count(int(Upset.IMPLAUSIBLE_MOTION))
 
     def restart_rate_estimate(self) -> None:
         """Restart the rate estimate at the next IMU sample (its start branch resets the
