@@ -411,3 +411,29 @@ def test_media_damage_costs_only_the_damaged_records(figures):
     for kind in ("store_bit", "log_bit", "checkpoint_bit", "checkpoint_cut", "checkpoint_absurd"):
         assert d[kind]["noticed"] == d[kind]["trials"] > 0, kind
     assert c["recovered"] == c["trials"]
+
+
+def test_printed_breakdown_separates_seal_invariants_and_outside_the_seal(figures):
+    """Issue 18 acceptance: the campaign prints, not only stores, how each upset was found
+    (the operation seal apart from the invariants) and the upsets outside the seal apart;
+    the media and NMEA lines carry the per-kind figures. Each printed number is the
+    result's own (a line that drifted from the dictionary would mislead the reader)."""
+    from hil.faults.breakdown import breakdown_lines
+
+    seu = breakdown_lines("seu", figures["seu"])
+    per = figures["seu"]["details"]["per_class"]
+    for cls, p in per.items():
+        (line,) = [x for x in seu if x.split()[0] == cls]
+        assert f"op-seal {p['by_operation_seal']} " in line and (
+            f"invariants {p['by_invariants']} " in line), line
+        assert line.endswith(f"HARMFUL {p['undetected_harmful']}"), line
+    i = seu.index("  outside the state seal:")
+    outside = figures["seu"]["details"]["outside_seal"]["per_class"]
+    assert [x.split()[0] for x in seu[i + 1:i + 1 + len(outside)]] == list(outside)
+    media = breakdown_lines("media", figures["media"])
+    d = figures["media"]["details"]
+    assert f"numbers reused {d['numbers_reused']}," in media[1]
+    assert f"corrupt restores {d['corrupt_restores']}" in media[1]
+    stream = breakdown_lines("stream", figures["stream"])
+    assert {x.split()[0] for x in stream} >= {"transpose", "double", "two_flips"}
+    assert breakdown_lines("power", figures["power"]) == []

@@ -42,6 +42,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from hil.faults.breakdown import breakdown_lines
 from hil.faults.result import RECOVERY_BOUND_S, CampaignResult
 
 __all__ = ["CAMPAIGNS", "run_campaigns", "register", "main"]
@@ -167,6 +168,8 @@ def run_campaigns(names, *, quick: bool, out: str | Path, seed: int = 1, scn: di
         log(f"{name:8s} trials {r.trials:6d} injected {r.injected:7d} detected {r.detected:7d} "
             f"recovered {r.recovered:6d} recovery_s {r.recovery_s:7.2f} lost {r.lost_records} "
             f"hostile {r.accepted_hostile} crashes {r.crashes} ({r.wall_s:.1f} s)")
+        for line in breakdown_lines(name, res["campaigns"][name]):
+            log(line)
         (out / "faults.json").write_text(json.dumps(res, indent=2))
 
     def work(name: str, i: int) -> str:
