@@ -46,15 +46,20 @@ unscanned after. Hitting the budget is counted (:attr:`Telemetry.budget_hits`,
 Quaternion convention: the filter's JPL ``[x, y, z, w]`` with ``A(q)`` mapping
 the reference frame to body is converted to MAVLink's scalar-first Hamilton
 quaternion (rotating body vectors into the reference frame) in one place,
-:func:`q_mavlink_from_jpl`.
+:func:`flight.link.mavlink_attitude.q_mavlink_from_jpl`.
 
 Rate of the cyclic call: :meth:`Telemetry.tick` is meant for a slow rate group
 (1 to 10 Hz). It allocates transient Python objects (the generated encoder
 builds a message object per packet) but holds no growing state: the
 allocation test checks zero net growth per cycle.
 
-Size: moved whole in the layout step (issue 19) because other work edits it
-concurrently; it is split next (messages, commands, parameters, rates).
+What lives where: this module is the service (:class:`Telemetry`: scheduling, the
+uplink, commands, parameters, events, the service budget). The ``[telemetry]`` schema
+and loader are in :mod:`flight.link.telemetry_config`, the attitude conversions in
+:mod:`flight.link.mavlink_attitude`, the packet-size and bandwidth estimate in
+:mod:`flight.link.bandwidth`, the message builders in :mod:`flight.link.downlink_messages`.
+The names of ``__all__`` stay importable from here, the one place callers take the
+telemetry service and its config from.
 """
 
 from __future__ import annotations
@@ -64,13 +69,15 @@ import time
 from collections import deque
 from pathlib import Path
 
-import numpy as np
-
 from flight.link import signing
-from flight.config import Field, in_range, load, validate
+from flight.link.bandwidth import bandwidth_estimate, packet_bytes
+from flight.link.downlink_messages import build_message
 from flight.link.mavlink import halfsat as mav
+from flight.link.mavlink_attitude import euler_cov_from_body_cov, q_mavlink_from_jpl
 from flight.link.params import ParamTable
 from flight.link.store_forward import RecordStore
+from flight.link.telemetry_config import (MAX_RATE_HZ, MESSAGES, SCHEMA, load_config,
+                                          validate_config)
 from flight.link.telemetry_types import NavSnapshot
 
 __all__ = [
@@ -87,217 +94,6 @@ SW_VERSION = (0, 1, 0)
 """Flight software version in AUTOPILOT_VERSION (setup.cfg's ``version``)."""
 MAX_BACKLOG_PACKET = 249
 """Largest stored packet HALFSAT_BACKLOG_RECORD can carry (its data[] length)."""
-MAV_OVERHEAD = 10 + 2
-"""MAVLink 2 header (STX, len, incompat, compat, seq, sysid, compid, msgid[3]) + CRC."""
-
-# config key -> (message class, rate parameter name)
-MESSAGES: dict[str, tuple[type, str]] = {
-    "heartbeat": (mav.MAVLink_heartbeat_message, "TLM_HB_HZ"),
-    "sys_status": (mav.MAVLink_sys_status_message, "TLM_SYS_HZ"),
-    "attitude": (mav.MAVLink_attitude_message, "TLM_ATTE_HZ"),
-    "attitude_quaternion": (mav.MAVLink_attitude_quaternion_message, "TLM_ATTQ_HZ"),
-    "attitude_quaternion_cov": (mav.MAVLink_attitude_quaternion_cov_message, "TLM_ATT_HZ"),
-    "highres_imu": (mav.MAVLink_highres_imu_message, "TLM_IMU_HZ"),
-    "gps_raw_int": (mav.MAVLink_gps_raw_int_message, "TLM_GPS_HZ"),
-    "estimator_status": (mav.MAVLink_estimator_status_message, "TLM_EST_HZ"),
-    "timesync": (mav.MAVLink_timesync_message, "TLM_TSYNC_HZ"),
-    "halfsat_nav_state": (mav.MAVLink_halfsat_nav_state_message, "TLM_NAV_HZ"),
-    "halfsat_imu_errors": (mav.MAVLink_halfsat_imu_errors_message, "TLM_IMUERR_HZ"),
-    "halfsat_aiding_errors": (mav.MAVLink_halfsat_aiding_errors_message, "TLM_AIDERR_HZ"),
-    "halfsat_exec_stats": (mav.MAVLink_halfsat_exec_stats_message, "TLM_EXEC_HZ"),
-}
-MAX_RATE_HZ = 50.0
-
-SCHEMA = {
-    "telemetry": {
-        "sysid": Field(int, 1, check=in_range(1, 254), doc="MAVLink system id of the spacecraft"),
-        "compid": Field(int, 1, check=in_range(1, 254), doc="component id of the live stream"),
-        "backlog_compid": Field(int, 192, check=in_range(1, 254),
-                                doc="component id of backlog replays (separate seq space)"),
-        "link_id": Field(int, 0, check=in_range(0, 255), doc="signing link id of the downlink"),
-        "sign_downlink": Field(bool, True, doc="sign downlinked packets with the mission key"),
-        "link_bit_s": Field(float, 9600.0, check=in_range(300.0, 1e8), unit="bit/s"),
-        "bits_per_byte": Field(float, 10.0, check=in_range(8.0, 12.0),
-                               doc="line bits per byte (8N1 UART: 10)"),
-        "margin": Field(float, 0.5, check=in_range(0.0, 0.95),
-                        doc="fraction of the link the live set must leave free"),
-        "service_bytes_s": Field(float, 300.0, check=in_range(10.0, 1e7), unit="B/s",
-                                 doc="budget for backlog replay and parameter lists"),
-        "events_per_s": Field(float, 0.5, check=in_range(0.0, 10.0), unit="1/s",
-                              doc="STATUSTEXT packets per second at most, long run (rate limit "
-                                  "and bandwidth estimate)"),
-        "event_burst": Field(int, 8, check=in_range(1, 64),
-                             doc="STATUSTEXT packets that may go at once after a quiet spell"),
-        "service_queue": Field(int, 512, check=in_range(16, 65536),
-                               doc="answers (ACK, PARAM_VALUE, ...) waiting for the service "
-                                   "budget at most; beyond, dropped and counted"),
-        "uplink_budget_bytes": Field(int, 16384, check=in_range(512, 1 << 20), unit="B",
-                                     doc="uplink bytes examined per telemetry tick at most"),
-        "uplink_budget_ms": Field(float, 2.0, check=in_range(0.1, 50.0), unit="ms",
-                                  doc="time on the executive clock spent on the uplink per tick at most"),
-        "link_retry_s": Field(float, 5.0, check=in_range(0.1, 3600.0), unit="s",
-                              doc="a missing or failed radio port is opened again this often"),
-        "uplink_partial_timeout_s": Field(float, 0.5, check=in_range(0.01, 10.0), unit="s",
-                                          doc="serial: a partial frame is dropped after this"),
-        "rates_hz": {k: Field(float, d, check=in_range(0.0, MAX_RATE_HZ), unit="Hz")
-                     for k, d in (("heartbeat", 1.0), ("sys_status", 0.2),
-                                  ("attitude", 1.0), ("attitude_quaternion", 0.2),
-                                  ("attitude_quaternion_cov", 0.2), ("highres_imu", 0.2),
-                                  ("gps_raw_int", 0.2), ("estimator_status", 0.2),
-                                  ("timesync", 0.1), ("halfsat_nav_state", 1.0),
-                                  ("halfsat_imu_errors", 0.2), ("halfsat_aiding_errors", 0.2),
-                                  ("halfsat_exec_stats", 0.2))},
-        "store": {
-            "segment_bytes": Field(int, 1 << 20, check=in_range(1024, 1 << 30), unit="B"),
-            "max_segments": Field(int, 64, check=in_range(2, 100000)),
-        },
-    }
-}
-
-
-def validate_config(data: dict, source: str = "<telemetry>") -> dict:
-    """Validate a raw table holding a ``[telemetry]`` table; return the filled ``telemetry`` dict."""
-    return validate(data, SCHEMA, source)["telemetry"]
-
-
-def load_config(path: str | Path) -> dict:
-    """Load and validate a TOML file with a ``[telemetry]`` table."""
-    return load(path, SCHEMA)["telemetry"]
-
-
-# --------------------------------------------------------------------- conversions
-
-
-def q_mavlink_from_jpl(q_jpl: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Filter quaternion -> MAVLink quaternion of the same attitude.
-
-    ``q_jpl = [x, y, z, w]`` (JPL, ``A(q)`` maps the reference frame - GCRF or
-    NED - to body; Trawny and Roumeliotis 2005, eq. 78). MAVLink wants
-    ``[w, x, y, z]`` Hamilton, rotating body vectors into the reference frame
-    (common.xml ATTITUDE_QUATERNION: "body frame to NED", i.e. its rotation
-    matrix is ``R_ref_body = A(q)^T``). The Hamilton rotation matrix of
-    ``[w, e]`` is ``(w^2 - |e|^2) I + 2 e e^T + 2 w [e x]``, exactly the
-    transpose of the JPL ``A`` of the same four numbers, so the conversion is
-    a reorder; the sign is chosen so ``w >= 0``. Returns float64 ``[w, x, y, z]``.
-    """
-    if out is None:
-        out = np.empty(4)
-    s = -1.0 if q_jpl[3] < 0.0 else 1.0
-    out[0] = s * q_jpl[3]
-    out[1] = s * q_jpl[0]
-    out[2] = s * q_jpl[1]
-    out[3] = s * q_jpl[2]
-    return out
-
-
-def _euler_zyx(qm: np.ndarray) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (rad, aerospace z-y-x) of a MAVLink quaternion [w, x, y, z].
-
-    Standard formulas for R_ned_body = Rz(yaw) Ry(pitch) Rx(roll) (e.g.
-    Diebel, "Representing Attitude", 2006, eq. 290 in Hamilton form).
-    """
-    w, x, y, z = float(qm[0]), float(qm[1]), float(qm[2]), float(qm[3])
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def euler_cov_from_body_cov(roll: float, pitch: float, p_body: np.ndarray,
-                            out: np.ndarray | None = None) -> np.ndarray:
-    """Covariance of (roll, pitch, yaw) from the body-frame attitude error covariance.
-
-    The filter's error ``delta_alpha`` is a small rotation of the body frame,
-    ``A_true = (I - [delta_alpha x]) A_est``, the same relation as
-    ``omega dt`` in the attitude kinematics; for z-y-x Euler angles
-    ``omega_body = B [roll', pitch', yaw']`` with (Diebel 2006, eq. 290)::
-
-        B = [[1, 0, -sin(pitch)], [0, cos(roll), sin(roll) cos(pitch)],
-             [0, -sin(roll), cos(roll) cos(pitch)]]
-
-    so ``d(euler) = B^-1 delta_alpha`` and ``P_euler = B^-1 P B^-T``. At
-    ``|cos(pitch)| < 1e-6`` (gimbal lock) the Euler covariance does not exist
-    and ``out[0, 0]`` is NaN, MAVLink's "unknown" marker. Units: rad^2.
-    """
-    if out is None:
-        out = np.empty((3, 3))
-    sr, cr = math.sin(roll), math.cos(roll)
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    if abs(cp) < 1e-6:
-        out[...] = np.nan
-        return out
-    # B^-1 in closed form (Diebel 2006, eq. 289 arranged for rates from omega).
-    tp = sp / cp
-    binv = ((1.0, sr * tp, cr * tp), (0.0, cr, -sr), (0.0, sr / cp, cr / cp))
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                bik = binv[i][k]
-                if bik == 0.0:
-                    continue
-                for m in range(3):
-                    acc += bik * float(p_body[k, m]) * binv[j][m]
-            out[i, j] = acc
-    return out
-
-
-def packet_bytes(cls: type, signed: bool = True) -> int:
-    """Largest wire size of one packet of message class ``cls`` (bytes).
-
-    MAVLink 2: 10-byte header + payload (at most the full field set; trailing
-    zero bytes are truncated on the wire, so this is an upper bound) + 2-byte
-    CRC + 13-byte signature when signed.
-    """
-    return MAV_OVERHEAD + cls.unpacker.size + (signing.SIGNATURE_LEN if signed else 0)
-
-
-def bandwidth_estimate(cfg: dict) -> dict:
-    """Downlink bandwidth of the configured telemetry set (a validated ``telemetry`` dict).
-
-    Everything the spacecraft sends is in one of three budgets: the scheduled live set
-    (``rates_hz``), events (STATUSTEXT, rate-limited to ``events_per_s`` packets per
-    second by :meth:`Telemetry.event`) and service traffic (answers, parameter lists,
-    backlog replays: a token bucket of ``service_bytes_s``). Returns ``per_message``
-    (key -> bytes/s = packet_bytes x rate), ``live_bytes_s`` (their sum plus the events), ``capacity_bytes_s``
-    (link_bit_s / bits_per_byte), ``service_bytes_s``, ``live_fraction`` and
-    ``fits`` (live set within ``(1 - margin)`` of capacity, and live + service
-    within capacity).
-    """
-    signed = cfg["sign_downlink"]
-    per = {k: packet_bytes(MESSAGES[k][0], signed) * r for k, r in cfg["rates_hz"].items()}
-    per["statustext"] = packet_bytes(mav.MAVLink_statustext_message, signed) * cfg["events_per_s"]
-    live = sum(per.values())
-    cap = cfg["link_bit_s"] / cfg["bits_per_byte"]
-    fits = live <= (1.0 - cfg["margin"]) * cap and live + cfg["service_bytes_s"] <= cap
-    return {"per_message": per, "live_bytes_s": live, "capacity_bytes_s": cap,
-            "service_bytes_s": cfg["service_bytes_s"], "live_fraction": live / cap,
-            "fits": fits}
-
-
-# --------------------------------------------------------------------- helpers
-
-_U16_MAX = 65535
-
-
-def _deg_e7(rad: float) -> int:
-    return int(round(math.degrees(rad) * 1e7)) if math.isfinite(rad) else 0
-
-
-def _mm(m: float) -> int:
-    return int(round(max(-2.1e6, min(2.1e6, m)) * 1000.0)) if math.isfinite(m) else 0
-
-
-def _u16(x: float) -> int:
-    return _U16_MAX if not math.isfinite(x) or x >= _U16_MAX or x < 0 else int(x)
-
-
-def _sigmas(p: np.ndarray) -> list[float]:
-    return [math.sqrt(v) if v >= 0.0 else float("nan") for v in (p[0, 0], p[1, 1], p[2, 2])]
-
-
-def _f(a: np.ndarray) -> list[float]:
-    return [float(v) for v in a]
 
 
 def _name16(s: str) -> bytes:
@@ -693,138 +489,8 @@ class Telemetry:
         return None
 
     # ------------------------------------------------------------ builders
-    def _t_us(self, snap: NavSnapshot) -> int:
-        return int(snap.t_s * 1e6) if math.isfinite(snap.t_s) and snap.t_s >= 0 else 0
-
     def _build(self, key: str, s: NavSnapshot):
-        t_us = self._t_us(s)
-        if key == "heartbeat":
-            return mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_SPACECRAFT_ORBITER, mav.MAV_AUTOPILOT_GENERIC,
-                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(s.exec_mode) & 0xFFFFFFFF,
-                mav.MAV_STATE_ACTIVE if s.filter_valid else mav.MAV_STATE_STANDBY, 3)
-        if key == "sys_status":
-            present = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                       | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_GPS)
-            health = ((mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
-                      if s.imu_ok else 0)
-            health |= mav.MAV_SYS_STATUS_SENSOR_3D_MAG if s.mag_ok else 0
-            health |= mav.MAV_SYS_STATUS_SENSOR_GPS if s.gps_ok else 0
-            v = self.verifier
-            rej = (v.rej_unsigned + v.rej_signature + v.rej_replay + v.rej_malformed
-                   + v.rej_reflected)
-            load = int(max(0.0, min(1.0, s.cpu_load)) * 1000) if math.isfinite(s.cpu_load) else 0
-            return mav.MAVLink_sys_status_message(
-                present, present, health, load, _U16_MAX, -1, -1, 0, min(rej, _U16_MAX),
-                min(v.rej_unsigned, _U16_MAX), min(v.rej_signature, _U16_MAX),
-                min(v.rej_replay, _U16_MAX), min(v.rej_malformed, _U16_MAX))
-        if key == "attitude":  # what QGroundControl's attitude display and HUD read
-            qm = q_mavlink_from_jpl(s.q_body_ned)
-            roll, pitch, yaw = _euler_zyx(qm)
-            w = s.omega_body_rad_s
-            return mav.MAVLink_attitude_message(t_us // 1000 & 0xFFFFFFFF, roll, pitch, yaw,
-                                                float(w[0]), float(w[1]), float(w[2]))
-        if key == "attitude_quaternion":
-            qm = q_mavlink_from_jpl(s.q_body_ned)
-            w = s.omega_body_rad_s
-            return mav.MAVLink_attitude_quaternion_message(
-                t_us // 1000 & 0xFFFFFFFF, float(qm[0]), float(qm[1]), float(qm[2]),
-                float(qm[3]), float(w[0]), float(w[1]), float(w[2]), [0.0, 0.0, 0.0, 0.0])
-        if key == "attitude_quaternion_cov":
-            qm = q_mavlink_from_jpl(s.q_body_ned)
-            roll, pitch, _ = _euler_zyx(qm)
-            cov = euler_cov_from_body_cov(roll, pitch, s.p_att_rad2)
-            return mav.MAVLink_attitude_quaternion_cov_message(
-                t_us, _f(qm), float(s.omega_body_rad_s[0]), float(s.omega_body_rad_s[1]),
-                float(s.omega_body_rad_s[2]), [float(x) for x in cov.flat])
-        if key == "highres_imu":
-            upd = 0x3F if s.imu_ok else 0
-            upd |= 0x1C0 if s.mag_ok else 0
-            upd |= 0x1000 if math.isfinite(s.imu_temp_c) else 0
-            a, g, b = s.accel_m_s2, s.gyro_rad_s, s.mag_nt * 1e-5  # nT -> gauss
-            return mav.MAVLink_highres_imu_message(
-                t_us, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]),
-                float(g[2]), float(b[0]), float(b[1]), float(b[2]), 0.0, 0.0, 0.0,
-                float(s.imu_temp_c), upd, 0)
-        if key == "gps_raw_int":
-            vn, ve = float(s.gps_vel_ned_m_s[0]), float(s.gps_vel_ned_m_s[1])
-            gs_cm = math.hypot(vn, ve) * 100.0
-            cog = (int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
-                   if math.isfinite(gs_cm) and gs_cm > 0 else _U16_MAX)
-            fix = int(s.gps_fix_type) if s.gps_ok else 1
-            return mav.MAVLink_gps_raw_int_message(
-                t_us, fix, _deg_e7(s.gps_lat_rad), _deg_e7(s.gps_lon_rad), _mm(s.gps_alt_m),
-                _u16(s.gps_hdop * 100.0), _U16_MAX, _u16(gs_cm), cog, min(int(s.gps_sats), 255))
-        if key == "estimator_status":
-            flags = 0
-            att_sig = _sigmas(s.p_att_rad2)
-            v_sig = _sigmas(s.p_v_eci_m2_s2)
-            if s.filter_valid and all(math.isfinite(x) for x in att_sig):
-                flags |= mav.ESTIMATOR_ATTITUDE
-            if s.filter_valid and all(math.isfinite(x) for x in v_sig):
-                flags |= mav.ESTIMATOR_VELOCITY_HORIZ | mav.ESTIMATOR_VELOCITY_VERT
-            h_acc, v_acc = self._pos_accuracy(s)
-            if s.filter_valid and math.isfinite(h_acc):
-                flags |= mav.ESTIMATOR_POS_HORIZ_ABS | mav.ESTIMATOR_POS_VERT_ABS
-            if s.innov_ratio_pos > 1.0 or s.innov_ratio_vel > 1.0:
-                flags |= mav.ESTIMATOR_GPS_GLITCH
-            return mav.MAVLink_estimator_status_message(
-                t_us, flags, float(s.innov_ratio_vel), float(s.innov_ratio_pos),
-                float(s.innov_ratio_pos), float(max(s.innov_ratio_quat, s.innov_ratio_vector)),
-                0.0, 0.0, h_acc, v_acc)
-        if key == "timesync":
-            return mav.MAVLink_timesync_message(0, int(self._now * 1e9))
-        if key == "halfsat_nav_state":
-            week, tow_ms = 0, 0
-            if s.time_valid and math.isfinite(s.gps_tow_s):
-                week, tow_ms = int(s.gps_week) & 0xFFFF, int(s.gps_tow_s * 1000.0) & 0xFFFFFFFF
-            return mav.MAVLink_halfsat_nav_state_message(
-                t_us, 0, week, tow_ms, _f(s.r_eci_m), _f(s.v_eci_m_s),
-                _f(q_mavlink_from_jpl(s.q_body_eci)), _sigmas(s.p_r_eci_m2),
-                _sigmas(s.p_v_eci_m2_s2), _sigmas(s.p_att_rad2),
-                [float(s.innov_ratio_pos), float(s.innov_ratio_vel), float(s.innov_ratio_quat),
-                 float(s.innov_ratio_vector)],
-                _deg_e7(s.lat_rad), _deg_e7(s.lon_rad), _mm(s.alt_m),
-                int(s.status_word) & 0xFFFFFFFF)
-        if key == "halfsat_imu_errors":
-            return mav.MAVLink_halfsat_imu_errors_message(
-                t_us, _f(s.b_g_rad_s), _f(s.s_g), _f(s.gamma_g), _f(s.b_a_m_s2), _f(s.s_a),
-                _f(s.gamma_a), _f(s.sig_b_g_rad_s), _f(s.sig_s_g), _f(s.sig_gamma_g),
-                _f(s.sig_b_a_m_s2), _f(s.sig_s_a), _f(s.sig_gamma_a))
-        if key == "halfsat_aiding_errors":
-            return mav.MAVLink_halfsat_aiding_errors_message(
-                t_us, _f(s.b_q_rad), _f(s.b_p_m), _f(s.b_v_m_s), _f(s.sig_b_q_rad),
-                _f(s.sig_b_p_m), _f(s.sig_b_v_m_s))
-        if key == "halfsat_exec_stats":
-            v = self.verifier
-            return mav.MAVLink_halfsat_exec_stats_message(
-                t_us, int(s.frames) & 0xFFFFFFFF, int(s.slips) & 0xFFFFFFFF,
-                int(s.skips) & 0xFFFFFFFF, float(s.cpu_load), float(s.jitter_p50_us),
-                float(s.jitter_p99_us), float(s.jitter_max_us), int(s.exec_mode) & 0xFF,
-                min(v.accepted, _U16_MAX), min(v.rej_unsigned, _U16_MAX),
-                min(v.rej_signature, _U16_MAX), min(v.rej_replay, _U16_MAX),
-                min(v.rej_malformed, _U16_MAX), self.store.oldest & 0xFFFFFFFF,
-                self.store.next & 0xFFFFFFFF)
-        raise KeyError(key)  # schema and MESSAGES disagree: a software invariant
-
-    @staticmethod
-    def _pos_accuracy(s: NavSnapshot) -> tuple[float, float]:
-        """Horizontal and vertical 1-sigma (m) from the GCRF covariance.
-
-        Vertical: along the geocentric radial r/|r| (within 0.2 deg of the
-        geodetic vertical), ``sqrt(u^T P u)``; horizontal: the remaining
-        ``sqrt(trace P - u^T P u)``.
-        """
-        r, p = s.r_eci_m, s.p_r_eci_m2
-        n = math.sqrt(float(r[0]) ** 2 + float(r[1]) ** 2 + float(r[2]) ** 2)
-        if not math.isfinite(n) or n == 0.0:
-            return float("nan"), float("nan")
-        u = (float(r[0]) / n, float(r[1]) / n, float(r[2]) / n)
-        vert = sum(u[i] * float(p[i, j]) * u[j] for i in range(3) for j in range(3))
-        tr = float(p[0, 0] + p[1, 1] + p[2, 2])
-        if not (math.isfinite(vert) and math.isfinite(tr)):
-            return float("nan"), float("nan")
-        return math.sqrt(max(0.0, tr - vert)), math.sqrt(max(0.0, vert))
+        return build_message(key, s, self.verifier, self.store, self._now)
 
     # ------------------------------------------------------------ uplink
     def poll_uplink(self) -> None:
