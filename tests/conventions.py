@@ -8,7 +8,7 @@ halfsat: JPL / Shuster, ``[x, y, z, w]``, ``A(q)`` maps inertial -> body,
   ``p (x) q`` equals scipy's ``Rotation(q) * Rotation(p)``.
 * ahrs: scalar first, Hamilton; its DCM of ``[w, x, y, z]`` is the active
   rotation matrix, i.e. ``A(q).T`` for the same attitude numbers.
-* MAVLink: scalar-first Hamilton body->NED; conversion lives in flight.link.telemetry.
+* MAVLink: scalar-first Hamilton body->NED; conversion lives in flight.link.mavlink_attitude.
 """
 
 import numpy as np
