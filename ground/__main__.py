@@ -11,6 +11,11 @@
 URL: a pymavlink connection string (``udpin:0.0.0.0:14550``, ``/dev/ttyUSB0``
 with ``--baud``). The key file holds the 32-byte mission key as 64 hex
 characters, mode 0600, kept outside the repository. See docs/telemetry_ground.md.
+
+Sub-commands: one row each in :data:`SUBCOMMANDS` (help, arguments, handler, the errors
+reported as one line with exit status 2); the dispatch and the ``--help`` epilog both
+read it. A first word that is no sub-command is refused with exit status 2 (live mode
+takes no positional argument).
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ import os
 import sys
 import time
 from pathlib import Path
+from collections.abc import Callable
+from typing import NamedTuple
 
 from flight.link import signing
 from flight.app.cli_types import OneLineParser, tcp_port
@@ -188,14 +195,19 @@ def cmd_keygen(a) -> int:
     return 0
 
 
-SUBCOMMANDS = {
-    "command": "send one signed command and wait for its COMMAND_ACK",
-    "param": "set one parameter (signed PARAM_SET) and print the echo",
-    "replay": "replay a .tlog in the viewer",
-    "keys": "print the MAVProxy passphrases of the two link keys",
-    "keygen": "create a new mission key file (mode 0600)",
-    "modes": "list the HEARTBEAT mode names; --install them for MAVProxy/mavutil",
-}
+def cmd_modes(a) -> int:
+    """Print halfsat's HEARTBEAT custom-mode names; ``--install`` writes them for pymavlink."""
+    from ground import modes
+
+    for num, name in sorted(modes.CUSTOM_MODES.items()):
+        print(f"{num} {name}")
+    if a.install:
+        try:
+            print(f"installed: {modes.install()}")
+        except (OSError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    return 0
 
 
 def _bind_arg(p):
@@ -203,78 +215,90 @@ def _bind_arg(p):
                    help="viewer address (default loopback; anything else exposes commanding)")
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "keys":
-        p = OneLineParser(prog="python -m ground keys")
-        p.add_argument("--key", required=True, help="mission key file (64 hex chars, mode 0600)")
-        try:
-            return cmd_keys(p.parse_args(argv[1:]))
-        except signing.KeyFileError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-    if argv and argv[0] == "keygen":
-        p = OneLineParser(prog="python -m ground keygen",
-                                    description=SUBCOMMANDS["keygen"])
-        p.add_argument("--key", required=True, help="file to create (outside any git work tree)")
-        p.add_argument("--owner", default=None,
-                       help="give the file to this user (root only), e.g. halfsat")
-        try:
-            return cmd_keygen(p.parse_args(argv[1:]))
-        except (signing.KeyFileError, OSError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-    if argv and argv[0] == "param":
-        argv = ["command"] + argv[1:]
-        argv.insert(len(argv) - 2 if len(argv) >= 3 else len(argv), "param")
-    if argv and argv[0] == "modes":
-        p = OneLineParser(prog="python -m ground modes",
-                                    description="halfsat's HEARTBEAT custom-mode names")
-        p.add_argument("--install", action="store_true",
-                       help="write them into ~/.pymavlink/custom_mode_map.json (MAVProxy, "
-                            "mavlogdump.py and mavutil then name the modes)")
-        a = p.parse_args(argv[1:])
-        from ground import modes
+def _key_arg(p, text="mission key file (64 hex chars, mode 0600)"):
+    p.add_argument("--key", required=True, help=text)
 
-        for num, name in sorted(modes.CUSTOM_MODES.items()):
-            print(f"{num} {name}")
-        if a.install:
-            try:
-                print(f"installed: {modes.install()}")
-            except (OSError, ValueError) as exc:
-                print(f"error: {exc}", file=sys.stderr)
-                return 2
-        return 0
-    if argv and argv[0] in ("command", "replay"):
-        sub = argv.pop(0)
-        p = OneLineParser(prog=f"python -m ground {sub}")
-        if sub == "command":
-            _common(p)
-            p.add_argument("--key", required=True, help="mission key file (64 hex chars, mode 0600)")
-            p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the ACK")
-            p.add_argument("name", help="reset_filter | save_checkpoint | set_message_interval | "
-                                        "request_backlog | reboot | param")
-            p.add_argument("args", nargs="*")
-            a = p.parse_args(argv)
-            try:
-                return cmd_command(a)
-            except (signing.KeyFileError, OSError) as exc:
-                print(f"error: {exc}", file=sys.stderr)
-                return 2
-        p.add_argument("tlog")
-        p.add_argument("--port", type=tcp_port, default=8765, help="viewer port")
-        _bind_arg(p)
-        p.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
-        try:
-            return cmd_replay(p.parse_args(argv))
-        except (OSError, ValueError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+
+def _timeout_arg(p):
+    p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the ACK")
+
+
+def _args_command(p):
+    _common(p)
+    _key_arg(p)
+    _timeout_arg(p)
+    p.add_argument("name", help="reset_filter | save_checkpoint | set_message_interval | "
+                                "request_backlog | reboot | param")
+    p.add_argument("args", nargs="*")
+
+
+def _args_param(p):
+    _common(p)
+    _key_arg(p)
+    _timeout_arg(p)
+    p.add_argument("param_name", metavar="NAME", help="parameter name, e.g. TLM_HB_HZ")
+    p.add_argument("value", metavar="VALUE", help="new value")
+
+
+def cmd_param(a) -> int:
+    """``param NAME VALUE`` is ``command param NAME VALUE``: one handler for both."""
+    a.name, a.args = "param", [a.param_name, a.value]
+    return cmd_command(a)
+
+
+def _args_replay(p):
+    p.add_argument("tlog")
+    p.add_argument("--port", type=tcp_port, default=8765, help="viewer port")
+    _bind_arg(p)
+    p.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+
+
+def _args_keygen(p):
+    _key_arg(p, "file to create (outside any git work tree)")
+    p.add_argument("--owner", default=None,
+                   help="give the file to this user (root only), e.g. halfsat")
+
+
+def _args_modes(p):
+    p.add_argument("--install", action="store_true",
+                   help="write them into ~/.pymavlink/custom_mode_map.json (MAVProxy, "
+                        "mavlogdump.py and mavutil then name the modes)")
+
+
+class SubCommand(NamedTuple):
+    """One sub-command: its one-line help (also the ``--help`` epilog), the function
+    that adds its arguments to its parser, its handler (returns the exit status) and the
+    exceptions reported as one ``error:`` line with exit status 2."""
+
+    help: str
+    arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+    errors: tuple[type[BaseException], ...]
+
+
+SUBCOMMANDS: dict[str, SubCommand] = {
+    "command": SubCommand("send one signed command and wait for its COMMAND_ACK",
+                          _args_command, cmd_command, (signing.KeyFileError, OSError)),
+    "param": SubCommand("set one parameter (signed PARAM_SET) and print the echo",
+                        _args_param, cmd_param, (signing.KeyFileError, OSError)),
+    "replay": SubCommand("replay a .tlog in the viewer",
+                         _args_replay, cmd_replay, (OSError, ValueError)),
+    "keys": SubCommand("print the MAVProxy passphrases of the two link keys",
+                       _key_arg, cmd_keys, (signing.KeyFileError,)),
+    "keygen": SubCommand("create a new mission key file (mode 0600)",
+                         _args_keygen, cmd_keygen, (signing.KeyFileError, OSError)),
+    "modes": SubCommand("list the HEARTBEAT mode names; --install them for MAVProxy/mavutil",
+                        _args_modes, cmd_modes, ()),
+}
+"""The ground station's sub-commands, the one table the dispatch and ``--help`` read."""
+
+
+def _live_parser() -> OneLineParser:
     p = OneLineParser(
         prog="python -m ground", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="halfsat ground station: live telemetry and the web viewer",
         epilog="sub-commands (python -m ground SUB --help):\n" + "\n".join(
-            f"  {k:8s} {v}" for k, v in SUBCOMMANDS.items()))
+            f"  {k:8s} {row.help}" for k, row in SUBCOMMANDS.items()))
     _common(p)
     p.add_argument("--key", default=None, help="mission key file (needed to command)")
     p.add_argument("--tlog", default=None, help="write received packets to this .tlog")
@@ -282,6 +306,25 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=tcp_port, default=8765, help="viewer port")
     _bind_arg(p)
     p.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        name = argv[0]
+        row = SUBCOMMANDS[name]
+        p = OneLineParser(prog=f"python -m ground {name}", description=row.help)
+        row.arguments(p)
+        a = p.parse_args(argv[1:])
+        try:
+            return row.run(a)
+        except row.errors as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    p = _live_parser()
+    if argv and not argv[0].startswith("-"):  # live mode takes no positional argument
+        p.error(f"unknown sub-command {argv[0]!r}; sub-commands: {', '.join(SUBCOMMANDS)}")
     a = p.parse_args(argv)
     try:
         return cmd_live(a)
