@@ -383,27 +383,67 @@ def test_ckp08_writer_keeps_one_pending_snapshot_newest_wins(tmp_path):
     assert w.written == 2
 
 
+class WatchedLock:
+    """A lock that records each thread that had to wait for it: a test can wait for
+    "thread T is blocked on this lock", an observable state, instead of sleeping."""
+
+    def __init__(self):
+        import threading
+
+        self._lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._get_ident = threading.get_ident
+        self.blocked = []  # thread idents, in the order they found the lock held
+
+    def acquire(self):
+        if not self._lock.acquire(blocking=False):
+            with self._cond:
+                self.blocked.append(self._get_ident())
+                self._cond.notify_all()
+            self._lock.acquire()
+        return True
+
+    def release(self):
+        self._lock.release()
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def wait_blocked(self, thread, timeout_s):
+        """True once ``thread`` waits on the lock (False after ``timeout_s``)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: thread.ident in self.blocked, timeout_s)
+
+
 def test_ckp08_save_now_is_synchronous_and_supersedes_a_pending_snapshot(tmp_path):
+    import threading
+
     c = Checkpoint(tmp_path / "c", SMALL)
     w = CheckpointWriter(c)
-    w._io.acquire()
+    w._io = io = WatchedLock()  # before the writer thread exists: both sides use this one
+    io.acquire()
     try:
         fill(w, 1.0)
         w.submit(NOW)
-        while not w._busy:
+        deadline = time.monotonic() + 5.0
+        while not w._busy:  # the writer took snapshot 1 and waits for the disk
+            assert time.monotonic() < deadline
             time.sleep(0.001)
         fill(w, 2.0)
         w.submit(NOW + 1)  # pending
         fill(w, 5.0)
         result = []
-        import threading
-
         t = threading.Thread(target=lambda: result.append(w.save_now(NOW + 2)))
         t.start()
-        time.sleep(0.05)
-        assert not result  # waits for the write in progress: one writer at a time
+        # one writer at a time: save_now waits on the disk lock the writer thread is
+        # queued on, and while it waits it cannot have written
+        assert io.wait_blocked(t, 10.0), "save_now did not wait for the write in progress"
+        assert not result
     finally:
-        w._io.release()
+        io.release()
     t.join(5.0)
     assert result == [SaveStatus.OK]
     assert w.close(5.0)
