@@ -529,7 +529,8 @@ def test_command_log_records_results_timeouts_and_param_echoes(tmp_path):
         pv = st.set_param("TLM_NAV_HZ", 3.0, timeout=120)
         assert pv is not None   # the value really in use (the budget may cap it)
         stop.set()
-        th.join(5)
+        th.join(30)
+        assert not th.is_alive()  # the spacecraft really stopped: no answer can come
         assert st.command("reset_filter", timeout=0.3) is None  # nobody answers now
     finally:
         stop.set()
