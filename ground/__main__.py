@@ -24,8 +24,8 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple
 
 from flight.link import signing
