@@ -98,7 +98,7 @@ MAG_AXES = {  # gyro/accel frame <- magnetometer frame (signed permutation), see
 }
 ENV = "HALFSAT_IMU_ROBOT"
 HALFSAT_OPTIONS = {"rest": {"min_duration_s": 0.8, "window_s": 0.5, "accel_std_m_s2": 0.35},
-                   "mag": {"sigma_nt": 3000.0}}
+                   "mag": {"sigma_nt": 3000.0}, "motion": {"lever_arm_max_m": 0.5}}
 """The trials start with 0.9-1.5 s at rest (bench mode's default wants 2 s) and the
 MPU-6500 accelerometer's rest noise is ~0.25 m/s^2 per axis (default limit 0.08).
 The magnetometer sigma is honest to the calibration these recordings allow: after the
@@ -106,7 +106,10 @@ sphere (hard-iron) fit the field norm still varies by 8.6 % (median ``mag_norm_s
 3.9 uT of 45 uT: uncorrected soft iron, an ellipsoid fit gives axis ratios 1.3-1.8 on the
 path-1 trials, plus the robot); the default 300 nT is for a calibrated magnetometer and made
 the filter refuse the field as inconsistent nearly always (2000-3000 nT give mean RMSEs
-within 0.3 deg of each other)."""
+within 0.3 deg of each other). ``motion.lever_arm_max_m``: the sensors ride on the robot's
+tool, away from the axes it turns about, so a turn adds a centripetal ``|omega|^2 r`` to the
+specific force; 0.5 m bounds r on these recordings (the tool speed over the turn rate:
+0.8 m/s at 105 deg/s is 0.44 m on V_800/Sequencia3; issue 21, docs/real_data.md)."""
 GYRO_CLIP_RAD_S = {"LSM9DS0": 7.1, "MPU9150": math.radians(447.0),
                    "MPU6500RM3100": math.radians(447.0)}
 """Saturation seen in the data (largest |component| over all trials, less 1 %)."""

@@ -66,6 +66,50 @@ def test_gravity_gate_refuses_a_sustained_acceleration_and_weakens_a_small_one()
     assert small.sigma_m_s2() >= math.hypot(3.0, G) - G
 
 
+def _turn_about_an_offset_axis(gate, w, r_body, seconds=2.0):
+    """A body turning at constant ``w`` (rad/s, body) about an axis through a point at
+    ``-r_body`` from the sensor: specific force = -g (up, as at rest) rotated into the body
+    plus the centripetal ``w x (w x r)`` (Titterton & Weston 2004, sec. 3.5). Returns the
+    gate's last usable flag and the angle (rad) between its ``f_lp`` and the true gravity
+    direction at the last update."""
+    rot = Rotation.identity()
+    up = np.array([0.0, 0.0, G])
+    cp = np.cross(w, np.cross(w, r_body))
+    ok = False
+    for _ in range(int(seconds * RATE)):
+        g_body = rot.inv().apply(up)
+        ok = gate.update(g_body + cp, w)
+        rot = rot * Rotation.from_rotvec(w / RATE)
+    ang = math.acos(np.dot(gate.f_lp, g_body) / np.linalg.norm(gate.f_lp) / G)
+    return ok, ang
+
+
+def test_gravity_gate_sigma_covers_the_centripetal_force_of_an_offset_turn():
+    """Issue 21, the robot recordings: a sensor 0.44 m from the axis of a 105 deg/s turn
+    (a tool at 0.8 m/s) sees a steady 1.5 m/s^2 centripetal force. It is steady in the body
+    and keeps |f| near 1 g, so the gate passes it, and the low-pass points ~8 deg off
+    gravity. Without a lever-arm bound its sigma (floor, misfit, deviation) claims ~0.1
+    m/s^2, an 8 deg error at over 10 sigma, which the filter then absorbed (a gyro scale
+    factor of 18 % on V_800/Sequencia3/MPU9150). With ``lever_arm_max_m`` >= the true
+    distance the per-axis sigma covers the angle: err <= 3 sigma / g."""
+    w = np.radians([0.0, 0.0, 105.0])
+    r = np.array([0.44, 0.0, 0.0])
+    plain = disturbance.GravityGate(RATE)
+    ok, ang = _turn_about_an_offset_axis(plain, w, r)
+    assert ok and math.degrees(ang) > 5.0  # the failure: usable, and far off
+    assert ang * G > 3.0 * plain.sigma_m_s2()  # ... with a sigma that does not cover it
+    bounded = disturbance.GravityGate(RATE, lever_arm_max_m=0.5)
+    ok, ang = _turn_about_an_offset_axis(bounded, w, r)
+    assert ang * G <= 3.0 * bounded.sigma_m_s2(), (math.degrees(ang), bounded.sigma_m_s2())
+    assert bounded.sigma_m_s2() >= np.linalg.norm(w) ** 2 * 0.5
+    # at rest the bound costs nothing
+    still = disturbance.GravityGate(RATE, lever_arm_max_m=0.5)
+    _turn_about_an_offset_axis(still, np.zeros(3), r)
+    assert still.sigma_m_s2() == pytest.approx(disturbance.GravityGate(RATE).sigma0)
+    with pytest.raises(ValueError, match="lever_arm_max_m"):
+        disturbance.GravityGate(RATE, lever_arm_max_m=-1.0)
+
+
 def test_mag_disturbance_flags_norm_and_dip_from_their_definitions():
     ref = np.array([20000.0, 1500.0, 44000.0])
     dip_ref = math.atan2(ref[2], math.hypot(ref[0], ref[1]))

@@ -84,9 +84,6 @@ def test_bench_mode_mean_rmse_is_within_1_2x_of_vqf(all_rows):
     assert hs <= 1.2 * vq, (hs, vq)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 21 open: on V_800/Sequencia3/MPU9150 bench mode reaches 31.9 deg "
-                   "at t = 10 s (heading coasting on the gyro, field refused) where VQF and "
-                   "Madgwick stay below 20 (docs/real_data.md)")
 def test_bench_mode_does_not_diverge(all_rows):
     """Issue 21 acceptance: total error <= 30 deg after the first 10 s on every trial, unless the
     truth is in doubt there (taken as: VQF and Madgwick both exceed 30 deg on that trial)."""

@@ -18,7 +18,16 @@ Used by the bench mode (:mod:`hil.loop.offline`).
   steady (its low-passed deviation below ``steady_tolerance_m_s2``); the
   direction to fuse is the low-passed one and ``sigma_m_s2`` grows with the
   measured deviation (a vibrating or accelerating device gets a weak
-  reference, not a wrong strong one).
+  reference, not a wrong strong one). A steady turn about an axis at a
+  distance ``r`` from the sensor adds the centripetal ``|omega|^2 r`` to the
+  specific force (1.5 m/s^2, 8.5 deg of false tilt, for a robot tool at
+  0.8 m/s and 105 deg/s): it is steady in the body and near 1 g in norm, so
+  neither test sees it. With ``lever_arm_max_m`` (the largest distance of the
+  sensor from any axis the carrier turns about: a property of the rig or
+  vehicle) the sigma adds ``|omega|^2 lever_arm_max_m`` per axis (Titterton &
+  Weston, *Strapdown Inertial Navigation Technology*, 2nd ed., 2004, sec. 3.5:
+  the lever-arm specific force ``omega x (omega x r) + omega_dot x r``; the
+  angular-acceleration term is left to the steadiness test).
 * :class:`MagDisturbance`: a field sample is disturbed when its norm or its
   dip angle (against the filter's down direction) differs from the reference
   by more than a tolerance.
@@ -109,8 +118,13 @@ class GravityGate:
     """
 
     def __init__(self, rate_hz: float, *, tau_s: float = 0.1, g_tolerance_m_s2: float = 0.6,
-                 steady_tolerance_m_s2: float = 0.8, sigma_m_s2: float = 0.05):
+                 steady_tolerance_m_s2: float = 0.8, sigma_m_s2: float = 0.05,
+                 lever_arm_max_m: float = 0.0):
         self.dt = 1.0 / float(rate_hz)
+        self.lever_m = float(lever_arm_max_m)
+        if not (math.isfinite(self.lever_m) and self.lever_m >= 0.0):
+            raise ValueError(f"lever_arm_max_m must be finite and >= 0, got {lever_arm_max_m!r}")
+        self.centripetal_m_s2 = 0.0
         self.a = _alpha(tau_s, self.dt)
         self.g_tol = float(g_tolerance_m_s2)
         self.steady_tol = float(steady_tolerance_m_s2)
@@ -132,6 +146,7 @@ class GravityGate:
             self._init = True
         w0, w1, w2 = float(omega[0]) * self.dt, float(omega[1]) * self.dt, float(omega[2]) * self.dt
         if math.isfinite(w0 + w1 + w2):
+            self.centripetal_m_s2 = (w0 * w0 + w1 * w1 + w2 * w2) / (self.dt * self.dt) * self.lever_m
             l0, l1, l2 = float(fl[0]), float(fl[1]), float(fl[2])
             fl[0] = l0 - (w1 * l2 - w2 * l1)
             fl[1] = l1 - (w2 * l0 - w0 * l2)
@@ -145,9 +160,11 @@ class GravityGate:
         return self.usable
 
     def sigma_m_s2(self) -> float:
-        """Per-axis error of ``f_lp`` as gravity: the floor, the 1 g misfit and the deviation."""
+        """Per-axis error of ``f_lp`` as gravity: the floor, the 1 g misfit, the deviation
+        and the centripetal bound ``|omega|^2 lever_arm_max_m`` (module docstring)."""
         e = abs(self.norm_lp - G_NOMINAL_M_S2)
-        return math.sqrt(self.sigma0 * self.sigma0 + e * e + self.dev_lp * self.dev_lp)
+        c = self.centripetal_m_s2
+        return math.sqrt(self.sigma0 * self.sigma0 + e * e + self.dev_lp * self.dev_lp + c * c)
 
 
 NORM = 1

@@ -172,6 +172,10 @@ SCHEMA: dict[str, Any] = {
                                doc="low-pass of the specific force used as gravity"),
         "gravity_g_tolerance_m_s2": Field(float, 0.6, check=positive, unit="m/s^2"),
         "gravity_steady_m_s2": Field(float, 0.8, check=positive, unit="m/s^2"),
+        "lever_arm_max_m": Field(float, 0.0, check=in_range(0.0, 10.0), unit="m",
+                                 doc="largest distance of the IMU from any axis the rig turns "
+                                     "about: the gravity sigma adds |omega|^2 times it "
+                                     "(flight.nav.disturbance.GravityGate)"),
     },
     "recovery": {
         "enabled": Field(bool, True, doc="re-initialise from TRIAD when inconsistent"),
@@ -503,7 +507,8 @@ class _Bench:
             tau_s=0.1, min_duration_s=0.3)
         self.grav = disturbance.GravityGate(
             rate_hz, tau_s=mo["gravity_tau_s"], g_tolerance_m_s2=mo["gravity_g_tolerance_m_s2"],
-            steady_tolerance_m_s2=mo["gravity_steady_m_s2"], sigma_m_s2=self.gravity_sigma)
+            steady_tolerance_m_s2=mo["gravity_steady_m_s2"], sigma_m_s2=self.gravity_sigma,
+            lever_arm_max_m=mo["lever_arm_max_m"])
         self.magdist = disturbance.MagDisturbance(
             b_ref, norm_tolerance=self.mcfg["norm_tolerance"],
             dip_tolerance_deg=self.mcfg["dip_tolerance_deg"])
