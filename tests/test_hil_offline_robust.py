@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from hil.loop import offline
@@ -187,3 +188,23 @@ def test_gyro_reading_12_percent_low_stays_consistent_with_the_scale_factor_stat
                       options={"filter": {"s_g_sigma": 0.0}})
     assert np.max(error_deg(old.q_ned_body, truth)) > 30.0
     assert old.counters["vector_gate_rejects"] > 20 * max(1, res.counters["vector_gate_rejects"])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 21 open: a magnet on the box from before the start "
+                   "(the issue's 135 deg trial) is taken into the initial heading and never seen "
+                   "as a disturbance: ~150 deg off for the whole run, with a small sigma")
+def test_magnet_on_the_box_from_the_start_is_not_believed():
+    """The issue's "magnet attached to the sensor box at 5 cm: heading 135 deg off for the
+    whole trial": the magnet is already there in the rest period the bench mode starts from,
+    so the starting TRIAD and the reference (from the rest, or given) carry it. Promised:
+    either the heading is right (a disturbed start detected, e.g. against the given reference
+    or the field model at the site, and the heading taken later from a clean field), or the
+    filter says it does not know it: the attitude error inside 3 sigma of its own covariance
+    at every aiding epoch."""
+    on = dipole_nt([0.1, 0.0, 0.0], [0.0, 0.05, 0.0])
+    gyro, accel, mag, truth = build(SLOW, 2, mag_body_add=lambda t: np.ones_like(t)[:, None] * on)
+    res = offline.run(gyro, accel, mag, RATE_HZ, mag_ref_ned_nt=REF)
+    err = error_deg(res.q_ned_body, truth)
+    sig_deg = np.degrees(np.sqrt(np.trace(res.att_cov_rad2, axis1=1, axis2=2)))
+    epochs = np.isfinite(sig_deg) & np.isfinite(err)
+    assert np.max(err[epochs]) < 10.0 or np.all(err[epochs] <= 3.0 * sig_deg[epochs])
