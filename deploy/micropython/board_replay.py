@@ -6,31 +6,25 @@ is the executive's clock since :func:`open_stream` (``speed`` times real
 time). ``read_imu()`` returns the mean of the 100 Hz samples up to board time,
 as an IMU FIFO read at the frame rate does, stamped with the last sample's
 time; ``read_gps()`` and ``read_attitude()`` the newest measurement not yet
-returned. CONFIG is the paper scenario's filter configuration at ``FRAME_HZ``.
+returned. CONFIG is the board's filter (issue 22's recommended reduced filter,
+:data:`flight.core.mekf_reduced_paper.CONFIG`) with ``imu_rate_hz = FRAME_HZ``.
 """
 
 import struct
+
+from flight.core.mekf_reduced_paper import CONFIG as _REDUCED
 
 RECORD_DOUBLES = 14
 RECORD_BYTES = 8 * RECORD_DOUBLES
 _FMT = "<" + "d" * RECORD_DOUBLES
 
 FRAME_HZ = 10
-BLOCKS = ("b_q", "b_p", "b_v", "b_a", "b_g")
 JD_TT0 = 2460827.5 + 69.184 / 86400.0  # 2025-06-01T00:00:00 UTC in TT (TAI - UTC = 37 s)
 JD_UT10 = 2460827.5  # dUT1 = 0 (hil/scenarios/paper.toml)
-CONFIG = {
-    "filter": {"imu_rate_hz": float(FRAME_HZ), "specific_force_linearisation": "free_fall",
-               "rate_linearisation_tau_s": 1.0, "attitude_covariance_reset": "identity",
-               "gravity_degree": 2, "max_latency_s": 0.5, "max_gap_s": 1.0},
-    "gate": {"gps_position_sigma": 5.0, "gps_velocity_sigma": 5.0, "quaternion_sigma": 5.0},
-    "initial_sigma": {"position_m": 4.0, "velocity_m_s": 0.11, "attitude_rad": 0.1,
-                      "b_q_rad": 0.05, "b_p_m": 1.0, "b_v_m_s": 0.01, "b_a_m_s2": 0.08,
-                      "b_g_rad_s": 0.08},
-    "measurement_sigma": {"gps_position_m": 3.0, "gps_velocity_m_s": 0.1,
-                          "quaternion_rad": 0.05},
-    "process_noise": {"accel_m_s2_per_sqrt_hz": 0.0175, "gyro_rad_s_per_sqrt_hz": 0.0175},
-}
+# the recommended reduced filter (flight/data/mekf_reduced_paper.toml, generated copy),
+# its IMU rate the frame rate: read_imu() returns the mean of the samples of a frame
+CONFIG = {k: dict(v) for k, v in _REDUCED.items()}
+CONFIG["filter"]["imu_rate_hz"] = float(FRAME_HZ)
 
 _s = {}
 

@@ -16,9 +16,11 @@ The board module provides:
   quaternion, e.g. TRIAD of magnetometer and sun sensor);
 * ``report(nav, exe)``: the 1 Hz health report (telemetry, log, LED);
 * ``CONFIG``: the filter configuration (the sections of
-  flight/nav/mekf_config.py, values as in hil/scenarios/paper.toml), ``BLOCKS``,
-  ``JD_TT0`` and ``JD_UT10`` (Julian dates of t_s = 0, TT and UT1), and
-  ``FRAME_HZ`` (minor frame = IMU rate group).
+  flight/nav/mekf_config.py): issue 22's recommended reduced filter,
+  :data:`flight.core.mekf_reduced_paper.CONFIG` (generated from
+  flight/data/mekf_reduced_paper.toml), with ``imu_rate_hz`` the rate of
+  ``read_imu()``; ``JD_TT0`` and ``JD_UT10`` (Julian dates of t_s = 0, TT and
+  UT1), and ``FRAME_HZ`` (minor frame = IMU rate group).
 
 Rate groups (minor frame ``FRAME_HZ``, 10 Hz by default)::
 
@@ -38,7 +40,7 @@ class Navigator:
 
     def __init__(self, board):
         self.board = board
-        self.f = ScalarMekf(board.CONFIG, board.BLOCKS)
+        self.f = ScalarMekf(board.CONFIG)
         self.jd_tt0 = board.JD_TT0
         self.jd_ut10 = board.JD_UT10
         self.rot = Mat(3, 3)  # ECEF -> GCRF at the last GPS epoch

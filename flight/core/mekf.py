@@ -9,11 +9,15 @@ and on MicroPython (docs/micropython.md). Error state, in the order of
     dr(3) dv(3) dalpha(3) | b_q(3) b_p(3) b_v(3) b_a(3) b_g(3)     (a configured subset)
 
 ``q_true = [dalpha/2; 1] (x) q`` (JPL, scalar last, error on the left, body
-frame; :mod:`flight.math.quat`). The default is every bias, 24 states
-(:data:`DEFAULT_BLOCKS`); any subset, e.g. the 15 states r, v, attitude,
-``b_a``, ``b_g``, may be configured. The scale-factor and
-misalignment blocks (``s_a``, ``gamma_a``, ``s_g``, ``gamma_g``) are not
-supported: they are held at zero, so the IMU correction is ``K = I``.
+frame; :mod:`flight.math.quat`). The blocks are the config's ``[filter]
+blocks``; the board flies issue 22's recommended reduced filter,
+``flight/data/mekf_reduced_paper.toml`` (21 states: r, v, attitude, ``b_q``,
+``b_p``, ``b_v``, ``b_g``; ``b_a``, ``s_g`` and ``gamma_g`` absorbed as added
+white noise, ``omitted = "process_noise"``), through its generated copy
+:mod:`flight.core.mekf_reduced_paper`. Consider blocks (Schmidt-Kalman:
+zero gain, covariance kept) are supported as in ``Mekf``. The scale-factor and
+misalignment blocks (``s_a``, ``gamma_a``, ``s_g``, ``gamma_g``) cannot be
+estimated here: they are held at zero, so the IMU correction is ``K = I``.
 
 The models are those of :class:`flight.nav.mekf.Mekf`, term by term:
 
@@ -70,12 +74,6 @@ from flight.core.gravity import accel_into, gradient_flat_into
 SUPPORTED_BLOCKS = ("b_q", "b_p", "b_v", "b_a", "b_g")
 """Optional blocks this filter can estimate, in state order."""
 
-DEFAULT_BLOCKS = ("b_q", "b_p", "b_v", "b_a", "b_g")
-"""The 24-state default: r, v, attitude and every bias (derived quaternion, GPS position
-and velocity, accelerometer, gyro). On the paper scenario (60 s, run 0) it keeps the
-position, velocity and attitude errors inside 3 sigma 100 / 99.9 / 100 % of the epochs;
-the 15-state ``("b_a", "b_g")``, which ignores the GPS and quaternion biases, only
-69 / 99.8 / 99.0 % (docs/micropython.md)."""
 
 OMEGA_EARTH_RAD_S = 7.292115e-5
 """WGS-84 nominal mean angular velocity of the Earth (NIMA TR8350.2, 3rd ed.)."""
@@ -101,9 +99,96 @@ _GRADIENT_INTERVAL_S = 1.0  # gravity gradient enters Phi as G h ~ 1e-8: refresh
 _PD_CHECK_INTERVAL_S = 1.0  # Cholesky proof while propagating
 _INVARIANT_INTERVAL_S = 0.1  # finiteness, unit q, symmetrisation
 
+# slots of ScalarMekf._sc: rate estimator sample counts (fast, slow), time of the last rate
+# change, of the last gravity gradient, the step length of Phi and Q, times of the last
+# invariant check, Cholesky proof and pre-gain check
+_RATE_K, _RATE_N, _RATE_CHANGE_T, _GGRAD_T, _PHI_H, _INV_CHECK_T, _PD_CHECK_T, _SANE_T = range(8)
+
 
 def _sigma(section, key):
     return float(section[key])
+
+
+_KEYS = {
+    # every key of flight/nav/mekf_config.py's SCHEMA this filter reads, or knows it may
+    # leave to others: the epoch (the caller's Earth rotation), the CPython backend
+    # choice (kernels), the vector gate and the priors of the unsupported blocks (no
+    # such update or state here); the conditional ones are checked below
+    "epoch": ("utc", "dut1_s"),
+    "filter": ("blocks", "imu_rate_hz", "covariance_mode", "gravity_degree",
+               "lever_arm_body_m", "max_gap_s", "max_latency_s", "max_rate_rad_s",
+               "max_specific_force_m_s2", "specific_force_linearisation",
+               "rate_linearisation_tau_s", "rate_quiet_s", "rate_memory_s",
+               "rate_change_sigma", "attitude_covariance_reset", "consider", "omitted",
+               "omitted_accel_noise_m_s2_per_sqrt_hz", "omitted_gyro_noise_rad_s_per_sqrt_hz",
+               "attitude_source", "eclipse_attitude", "kernels",
+               "max_consecutive_rejections"),
+    "gate": ("gps_position_sigma", "gps_velocity_sigma", "quaternion_sigma", "vector_sigma"),
+    "initial_sigma": ("position_m", "velocity_m_s", "attitude_rad", "b_q_rad", "b_p_m",
+                      "b_v_m_s", "b_a_m_s2", "s_a", "accel_misalignment_rad",
+                      "accel_nonorthogonality_rad", "b_g_rad_s", "s_g",
+                      "gyro_misalignment_rad", "gyro_nonorthogonality_rad"),
+    "measurement_sigma": ("gps_position_m", "gps_velocity_m_s", "quaternion_rad"),
+    "process_noise": ("accel_m_s2_per_sqrt_hz", "gyro_rad_s_per_sqrt_hz",
+                      "gyro_bias_rad_s2_per_sqrt_hz", "accel_bias_m_s3_per_sqrt_hz"),
+}
+"""Config keys known to :class:`ScalarMekf`; any other key is refused, naming it."""
+
+
+def _refuse(key, why):
+    raise ValueError("ScalarMekf: " + key + ": " + why)
+
+
+def _refuse_unsupported(config):
+    """ValueError naming the first key whose setting this filter cannot honour.
+
+    Unknown sections and keys (a typo on a board's literal config would otherwise be
+    silently unused), blocks other than :data:`SUPPORTED_BLOCKS`, consider blocks not
+    estimated, the accumulated covariance mode, a lever arm, the two bias random
+    walks, an attitude measurement other than the derived quaternion in eclipse, and
+    added noise that ``omitted`` would leave unused.
+    """
+    for section in config:
+        known = _KEYS.get(section)
+        if known is None:
+            _refuse(section, "unknown config section")
+        for key in config[section]:
+            if key not in known:
+                _refuse(section + "." + key, "unknown config key")
+    fc = config["filter"]
+    pn = config["process_noise"]
+    if "blocks" not in fc:
+        _refuse("filter.blocks", "required (the estimated blocks beyond r, v, attitude)")
+    blocks = fc["blocks"]
+    for b in blocks:
+        if b not in SUPPORTED_BLOCKS:
+            _refuse("filter.blocks", "block " + repr(b) + " is not in this filter (choose "
+                    "from " + ", ".join(SUPPORTED_BLOCKS) + ")")
+    for b in fc.get("consider", ()):
+        if b not in blocks:
+            _refuse("filter.consider", "consider block " + repr(b) + " is not in filter.blocks")
+    if fc.get("covariance_mode", "per_sample") != "per_sample":
+        _refuse("filter.covariance_mode", "only 'per_sample' is implemented")
+    lever = fc.get("lever_arm_body_m", (0.0, 0.0, 0.0))
+    if lever[0] != 0.0 or lever[1] != 0.0 or lever[2] != 0.0:
+        _refuse("filter.lever_arm_body_m", "the GPS lever arm is not in this filter: must be zero")
+    if fc.get("eclipse_attitude", "none") != "none":
+        _refuse("filter.eclipse_attitude", "the magnetometer vector update is not in this "
+                "filter: must be 'none'")
+    if fc.get("attitude_source", "biased_quaternion") == "vectors" and "b_q" in blocks:
+        _refuse("filter.blocks", "b_q is estimated but filter.attitude_source = 'vectors'")
+    omitted = fc.get("omitted", "ignore")
+    if omitted not in ("ignore", "process_noise"):
+        _refuse("filter.omitted", "must be 'ignore' or 'process_noise', not " + repr(omitted))
+    if omitted == "ignore":
+        for key in ("omitted_accel_noise_m_s2_per_sqrt_hz", "omitted_gyro_noise_rad_s_per_sqrt_hz"):
+            if float(fc.get(key, 0.0)) != 0.0:
+                _refuse("filter." + key, "added noise needs filter.omitted = 'process_noise'")
+    for key, what in (("gyro_bias_rad_s2_per_sqrt_hz", "gyro"),
+                      ("accel_bias_m_s3_per_sqrt_hz", "accelerometer")):
+        if float(pn.get(key, 0.0)) != 0.0:
+            _refuse("process_noise." + key, "the " + what + " bias random walk is not in "
+                    "this filter (flight/nav/mekf/ has it): must be 0")
 
 
 class ScalarMekf:
@@ -111,26 +196,26 @@ class ScalarMekf:
 
     ``config``: a mapping shaped like the validated ``flight.nav.mekf_config``
     dict (sections ``filter``, ``gate``, ``initial_sigma``,
-    ``measurement_sigma``, ``process_noise``), e.g. ``Mekf().config`` under
-    CPython or a literal dict on a board. ``blocks``: the optional blocks to
-    estimate (default :data:`DEFAULT_BLOCKS`; ``config["filter"]["blocks"]`` is
-    ignored, because a board cannot afford the 42-state default).
-    Raises ValueError for a block this filter does not support or a setting it
-    does not implement.
+    ``measurement_sigma``, ``process_noise``, optionally ``epoch``), e.g.
+    ``Mekf(path).config`` under CPython, or on a board the generated
+    :data:`flight.core.mekf_reduced_paper.CONFIG` (issue 22's recommended
+    filter, the same values as ``flight/data/mekf_reduced_paper.toml``).
+    ``config["filter"]["blocks"]`` chooses the estimated blocks (a subset of
+    :data:`SUPPORTED_BLOCKS`), ``consider`` the ones carried with zero gain
+    (Schmidt-Kalman), ``omitted = "process_noise"`` adds
+    ``omitted_accel_noise_m_s2_per_sqrt_hz`` and
+    ``omitted_gyro_noise_rad_s_per_sqrt_hz`` to the white noise in quadrature,
+    as :class:`flight.nav.mekf.Mekf` does. Raises ValueError naming the key for
+    an unknown key or a setting this filter cannot honour (:func:`_refuse_unsupported`).
     """
 
-    def __init__(self, config, blocks=DEFAULT_BLOCKS):
+    def __init__(self, config):
+        _refuse_unsupported(config)
         fc = config["filter"]
-        for b in blocks:
-            if b not in SUPPORTED_BLOCKS:
-                raise ValueError(f"ScalarMekf: block {b!r} not supported "
-                                 f"(choose from {', '.join(SUPPORTED_BLOCKS)})")
-        if fc.get("covariance_mode", "per_sample") != "per_sample":
-            raise ValueError("ScalarMekf: filter.covariance_mode must be 'per_sample'")
-        lever = fc.get("lever_arm_body_m", (0.0, 0.0, 0.0))
-        if lever[0] != 0.0 or lever[1] != 0.0 or lever[2] != 0.0:
-            raise ValueError("ScalarMekf: filter.lever_arm_body_m must be zero")
+        pn = config["process_noise"]
+        blocks = fc["blocks"]
         self.blocks = tuple(b for b in SUPPORTED_BLOCKS if b in blocks)
+        self.consider = tuple(b for b in self.blocks if b in fc.get("consider", ()))
         self.index = {"r": 0, "v": 3, "att": 6}
         k = 9
         for b in self.blocks:
@@ -142,6 +227,12 @@ class ScalarMekf:
         self.i_bv = self.index.get("b_v", -1)
         self.i_ba = self.index.get("b_a", -1)
         self.i_bg = self.index.get("b_g", -1)
+        # consider states (Schmidt-Kalman): 0.0 marks a gain row held at zero
+        self._gain_keep = array("d", [1.0] * n)
+        for b in self.consider:
+            for i in range(3):
+                self._gain_keep[self.index[b] + i] = 0.0
+        self._has_consider = len(self.consider) > 0
 
         self.dt_nominal_s = 1.0 / float(fc["imu_rate_hz"])
         self.max_gap_s = float(fc.get("max_gap_s", 1.0))
@@ -153,12 +244,14 @@ class ScalarMekf:
         self.rate_tau_s = float(fc.get("rate_linearisation_tau_s", 0.0))
         self.rate_quiet_s = float(fc.get("rate_quiet_s", 10.0))
         self.rate_memory_s = float(fc.get("rate_memory_s", 600.0))
-        pn = config["process_noise"]
         self.q_accel = _sigma(pn, "accel_m_s2_per_sqrt_hz") ** 2
         self.q_gyro = _sigma(pn, "gyro_rad_s_per_sqrt_hz") ** 2
-        if float(pn.get("gyro_bias_rad_s2_per_sqrt_hz", 0.0)) != 0.0:
-            raise ValueError("process_noise.gyro_bias_rad_s2_per_sqrt_hz: the gyro bias "
-                             "random walk is not in the MicroPython filter (flight/nav/mekf/)")
+        if fc.get("omitted", "ignore") == "process_noise":  # omitted blocks absorbed
+            self.q_accel += float(fc.get("omitted_accel_noise_m_s2_per_sqrt_hz", 0.0)) ** 2
+            self.q_gyro += float(fc.get("omitted_gyro_noise_rad_s_per_sqrt_hz", 0.0)) ** 2
+        self.max_consecutive_rejections = int(fc.get("max_consecutive_rejections", 25))
+        self._pos_gate_run = 0  # GPS positions gated out in a row
+        self.gate_reinits = 0
         self._rate_change = (float(fc.get("rate_change_sigma", 4.0))
                              * _sigma(pn, "gyro_rad_s_per_sqrt_hz"))
         self.reset_jacobian = fc.get("attitude_covariance_reset", "jacobian") == "jacobian"
@@ -193,9 +286,13 @@ class ScalarMekf:
         self._lin = array("d", [0.0] * 6)  # linearisation point [f, omega]
         self._rate_fast = array("d", [0.0] * 3)
         self._rate_slow = array("d", [0.0] * 3)
-        self._rate_k = 0.0
-        self._rate_n = 0.0
-        self._rate_change_t = -math.inf
+        # the filter's scalar state in one buffer (rate estimator counts, time of the last
+        # rate change, of the gravity gradient, of the checks, the step length of Phi):
+        # MicroPython boxes a float attribute, and one shared with t_s or another attribute
+        # in some cycles and not in others would make the heap in use depend on the phase
+        # of the cycle (16 B either way; tests/micropython/alloc_check.py wants 0)
+        self._sc = array("d", (0.0, 0.0, -math.inf, -math.inf, math.nan, -math.inf, -math.inf,
+                               math.nan))
         self._rate_quiet = False
         self._att_corr = array("d", [0.0] * 3)  # attitude corrections since the last sample
         self._at = array("d", [0.0] * 9)  # A(q-)^T row-major
@@ -203,15 +300,10 @@ class ScalarMekf:
         self._g = array("d", [0.0] * 3)
         self._acc = array("d", [0.0] * 3)  # inertial acceleration of the last step
         self._ggrad = array("d", [0.0] * 9)
-        self._ggrad_t = -math.inf
         self._phi = array("d", [0.0] * (9 * n))  # Phi_top, row-major 9 x n
-        self._phi_h = math.nan
         self._t9n = array("d", [0.0] * (9 * n))
         self._t99 = array("d", [0.0] * 81)
         self._qd = array("d", [0.0] * 4)  # Q_rr, Q_rv, Q_vv, Q_aa
-        self._inv_check_t = -math.inf
-        self._pd_check_t = -math.inf
-        self._sane_t = math.nan
         # ---- update work
         self.rot = array("d", (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))  # ECEF -> GCRF
         self.pole = array("d", (0.0, 0.0, 1.0))
@@ -263,10 +355,11 @@ class ScalarMekf:
             p[i * n + i] = self.p0_diag[i]
         self._set_earth(rot)
         self._have_prev = False
-        self._ggrad_t = -math.inf
-        self._inv_check_t = self._pd_check_t = -math.inf
-        self._sane_t = math.nan
-        self._rate_k = 0.0
+        self._sc[_GGRAD_T] = -math.inf
+        self._sc[_INV_CHECK_T] = self._sc[_PD_CHECK_T] = -math.inf
+        self._sc[_SANE_T] = math.nan
+        self._sc[_RATE_K] = 0.0
+        self._pos_gate_run = 0
         for i in range(3):
             self._att_corr[i] = 0.0
         self.status = 0
@@ -331,8 +424,8 @@ class ScalarMekf:
         p = self._u_prev
         p[0], p[1], p[2] = u[3], u[4], u[5]
         self._have_prev = True
-        if self.t_s - self._inv_check_t >= _INVARIANT_INTERVAL_S:
-            self._inv_check_t = self.t_s
+        if self.t_s - self._sc[_INV_CHECK_T] >= _INVARIANT_INTERVAL_S:
+            self._sc[_INV_CHECK_T] = self.t_s
             self._check_invariants()
         return self.status
 
@@ -351,8 +444,8 @@ class ScalarMekf:
         if self.rate_tau_s > 0.0:
             f, sl = self._rate_fast, self._rate_slow
             t = self.t_s + dt
-            if self._have_prev and self._rate_k > 0.0:
-                k = self._rate_k = self._rate_k + 1.0
+            if self._have_prev and self._sc[_RATE_K] > 0.0:
+                k = self._sc[_RATE_K] = self._sc[_RATE_K] + 1.0
                 a = max(1.0 / k, dt / (self.rate_tau_s + dt))
                 n_f = min(k, (2.0 - a) / a)
                 f0, f1, f2 = f[0] + a * (w0 - f[0]), f[1] + a * (w1 - f[1]), f[2] + a * (w2 - f[2])
@@ -360,15 +453,15 @@ class ScalarMekf:
                 lim = self._rate_change / math.sqrt(n_f * dt)
                 if abs(f0 - s0) > lim or abs(f1 - s1) > lim or abs(f2 - s2) > lim:
                     s0, s1, s2 = f0, f1, f2
-                    self._rate_n = n_f
-                    self._rate_change_t = t
+                    self._sc[_RATE_N] = n_f
+                    self._sc[_RATE_CHANGE_T] = t
                     self._rate_quiet = False
-                elif not self._rate_quiet and t - self._rate_change_t >= self.rate_quiet_s:
+                elif not self._rate_quiet and t - self._sc[_RATE_CHANGE_T] >= self.rate_quiet_s:
                     s0, s1, s2 = f0, f1, f2
-                    self._rate_n = n_f
+                    self._sc[_RATE_N] = n_f
                     self._rate_quiet = True
                 else:
-                    n = self._rate_n = min(self._rate_n + 1.0, self.rate_memory_s / dt)
+                    n = self._sc[_RATE_N] = min(self._sc[_RATE_N] + 1.0, self.rate_memory_s / dt)
                     b = 1.0 / n
                     c = self._att_corr
                     e = 1.0 / dt
@@ -377,8 +470,8 @@ class ScalarMekf:
                     s2 += b * (w2 + c[2] * e - s2)
             else:
                 f0, f1, f2 = s0, s1, s2 = w0, w1, w2
-                self._rate_k = self._rate_n = 1.0
-                self._rate_change_t = t
+                self._sc[_RATE_K] = self._sc[_RATE_N] = 1.0
+                self._sc[_RATE_CHANGE_T] = t
                 self._rate_quiet = False
             f[0], f[1], f[2] = f0, f1, f2
             sl[0], sl[1], sl[2] = s0, s1, s2
@@ -441,11 +534,11 @@ class ScalarMekf:
         self._transition()
 
     def _set_step_length(self, h):
-        self._phi_h = h
+        self._sc[_PHI_H] = h
         qa, qg = self.q_accel, self.q_gyro
         qd = self._qd
         qd[0], qd[1], qd[2], qd[3] = qa * h ** 3 / 3.0, qa * h * h / 2.0, qa * h, qg * h
-        self._ggrad_t = -math.inf
+        self._sc[_GGRAD_T] = -math.inf
 
     def _build_phi(self, h):
         """``Phi_top`` (9 x n) for a step of ``h`` (:meth:`flight.nav.mekf.Mekf._build_phi` with K = I).
@@ -457,16 +550,16 @@ class ScalarMekf:
         """
         if abs(h - self.dt_nominal_s) <= 1e-9 * self.dt_nominal_s:
             h = self.dt_nominal_s
-        if h != self._phi_h:
+        if h != self._sc[_PHI_H]:
             self._set_step_length(h)
         n = self.n
         phi = self._phi
         x = self.x
-        if self.t_s - self._ggrad_t >= _GRADIENT_INTERVAL_S:
+        if self.t_s - self._sc[_GGRAD_T] >= _GRADIENT_INTERVAL_S:
             pole = self.pole
             gradient_flat_into(x[0], x[1], x[2], pole[0], pole[1], pole[2], self.gravity_degree,
                                self._ggrad)
-            self._ggrad_t = self.t_s
+            self._sc[_GGRAD_T] = self.t_s
         gg = self._ggrad
         for i in range(3):
             ri = i * n
@@ -624,9 +717,9 @@ class ScalarMekf:
             self._diverge()
             return
         self._symmetrize()
-        if self.t_s - self._pd_check_t < _PD_CHECK_INTERVAL_S:
+        if self.t_s - self._sc[_PD_CHECK_T] < _PD_CHECK_INTERVAL_S:
             return
-        self._pd_check_t = self.t_s
+        self._sc[_PD_CHECK_T] = self.t_s
         if not self.cholesky_ok():
             self._diverge()
 
@@ -656,6 +749,14 @@ class ScalarMekf:
         self.rejected[kind] += 1
         self.last_reject[kind] = reason
         self.status |= _MEAS_BIT[kind]
+        if reason == GATE and kind == POSITION:
+            # a state every GPS position contradicts for long is wrong, not the receiver
+            # (Mekf._reject): after max_consecutive_rejections, re-initialise from the data
+            self._pos_gate_run += 1
+            if self._pos_gate_run >= self.max_consecutive_rejections:
+                self._pos_gate_run = 0
+                self.gate_reinits += 1
+                self.status |= NOT_INITIALIZED
 
     def _rv_lag(self, t_s):
         """The measurement's lag ``t - t_s`` (s, >= 0)."""
@@ -805,8 +906,8 @@ class ScalarMekf:
         """Gate and fuse ``_y`` with ``_h`` and ``_rm`` (3 rows): Joseph form, attitude reset."""
         n = self.n
         p = self.P
-        if self._sane_t != self.t_s:  # once per filter step: P must be sane before a gain
-            self._sane_t = self.t_s
+        if self._sc[_SANE_T] != self.t_s:  # once per filter step: P must be sane before a gain
+            self._sc[_SANE_T] = self.t_s
             self._symmetrize()
             if not self.cholesky_ok():
                 self._diverge()
@@ -852,11 +953,15 @@ class ScalarMekf:
             self._reject(kind, GATE)
             return False
         dx = self._dx
+        keep = self._gain_keep
+        consider = self._has_consider
         for j in range(n):  # K^T = S^-1 C^T, dx = K y
             c0, c1, c2 = ct[j], ct[n + j], ct[2 * n + j]
             k0 = inv[0] * c0 + inv[1] * c1 + inv[2] * c2
             k1 = inv[3] * c0 + inv[4] * c1 + inv[5] * c2
             k2 = inv[6] * c0 + inv[7] * c1 + inv[8] * c2
+            if consider and keep[j] == 0.0:  # Schmidt-Kalman: no gain at a consider state
+                k0 = k1 = k2 = 0.0
             kt[j], kt[n + j], kt[2 * n + j] = k0, k1, k2
             dx[j] = y0 * k0 + y1 * k1 + y2 * k2
             # V^T = S K^T - C^T
@@ -872,6 +977,8 @@ class ScalarMekf:
                 p[io + j] += (v0 * kt[j] + v1 * kt[n + j] + v2 * kt[2 * n + j]
                               - m0 * ct[j] - m1 * ct[n + j] - m2 * ct[2 * n + j])
         self._correct()
+        if kind == POSITION:
+            self._pos_gate_run = 0
         self.accepted[kind] += 1
         self.last_reject[kind] = ACCEPTED
         self.status &= ~_MEAS_BIT[kind]

@@ -1,6 +1,7 @@
 """Per-call timings of the scalar filter and the Earth rotation (both runtimes).
 
-``main([repeats, calls])`` returns a JSON string: for each block set the
+``main([repeats, calls])`` returns a JSON string: for the board's filter (the
+21-state reduced filter of flight/core/mekf_reduced_paper.py) the
 median over ``repeats`` of the mean time of ``calls`` propagates, GPS
 position, GPS velocity and quaternion updates (us), and of one
 ``flight.math.frames.ecef_to_gcrf_matrix`` (the board's Earth rotation, once per
@@ -18,7 +19,7 @@ from workload import Workload, ticks_diff, ticks_us
 from flight.math import frames
 from flight.core.compat import Mat
 
-BLOCK_SETS = (("b_a", "b_g"), ("b_q", "b_p", "b_v", "b_a", "b_g"))
+VARIANTS = ("reduced",)
 
 
 def _median(xs):
@@ -50,11 +51,11 @@ def main(args=()):
     calls = int(args[1]) if len(args) > 1 else 20
     mp = sys.implementation.name == "micropython"
     out = {"runtime": sys.implementation.name, "repeats": repeats, "calls": calls, "sets": []}
-    for blocks in BLOCK_SETS:
-        w = Workload(blocks, imu_rate_hz=10.0)
+    for variant in VARIANTS:
+        w = Workload(variant, imu_rate_hz=10.0)
         for _ in range(5):
             w.cycle()
-        res = {"n": w.f.n, "blocks": list(blocks)}
+        res = {"n": w.f.n, "variant": variant, "blocks": list(w.f.blocks)}
         for name, fn in (("propagate", w.propagate), ("gps_position", lambda w=w: w.update(0)),
                          ("gps_velocity", lambda w=w: w.update(1)),
                          ("quaternion", lambda w=w: w.update(2))):

@@ -6,8 +6,9 @@ Every expected value comes from the numpy implementation that CPython flies:
 :mod:`flight.math.quat`'s checked API, :func:`flight.nav.triad.optimized_triad` and
 :func:`flight.nav.triad.triad_covariance`, :func:`flight.env.sun.sun_position_gcrf_m`,
 :class:`flight.env.wmm.MagneticModel`, :mod:`flight.env.gravity`'s checked API and
-:class:`flight.nav.mekf.Mekf` configured with the same ``[filter] blocks`` and
-settings as the scalar filter; for the NMEA decoder (the same source on both
+:class:`flight.nav.mekf.Mekf` loaded from the reduced filter's TOML
+(``flight/data/mekf_reduced_paper.toml``, the board's filter) or configured with the
+same settings as the scalar filter, and that TOML's validated keys (``config``); for the NMEA decoder (the same source on both
 runtimes), CPython's decoding of a seeded stream of sentences and defects. ``tests/test_micropython.py`` regenerates the
 vectors and requires the committed file to match, so it cannot drift from
 the reference. Inputs are seeded; floats are written as IEEE-754 hex.
@@ -224,27 +225,41 @@ def nmea_cases(rng):
              "decoded": records_json(*decode_bytes(data, chunk))} for chunk in (7, 4096)]
 
 
+REDUCED_TOML = ROOT / "flight" / "data" / "mekf_reduced_paper.toml"
+"""Issue 22's recommended reduced filter: the configuration the board flies."""
+
+
 def paper_mekf_config():
     return tomllib.loads((ROOT / "hil" / "scenarios" / "paper.toml").read_text())["mekf"]
 
 
-def mekf_case(name, blocks, overrides, duration_s, run_index, gap_at_s=None, lag_s=0.0,
+def reduced_mekf_config():
+    """The reduced filter's TOML as written (Mekf merges it over the default, as load_config)."""
+    return tomllib.loads(REDUCED_TOML.read_text())
+
+
+def mekf_case(name, base, overrides, duration_s, run_index, gap_at_s=None, lag_s=0.0,
               outlier_at_s=None):
     """Fly flight.nav.mekf.Mekf through the start of a paper-scenario run; record events and state.
 
-    ``gap_at_s``: drop 0.05 s of IMU samples there (a coasted gap); ``lag_s``: GPS
-    measurements delivered this much after they were taken (the filter carries its
-    state back to the measurement time); ``outlier_at_s``: a GPS position 1 km off
-    (gated out).
+    ``base``: the TOML file the filter loads (``overrides`` must then be empty) or a raw
+    ``[mekf]`` mapping that ``overrides`` updates (its ``[filter]`` keys). ``gap_at_s``:
+    drop 0.05 s of IMU samples there (a coasted gap); ``lag_s``: GPS measurements
+    delivered this much after they were taken (the filter carries its state back to the
+    measurement time); ``outlier_at_s``: a GPS position 1 km off (gated out).
     """
     import tempfile
 
     from paper_stream import RECORD_BYTES, export
 
-    raw = paper_mekf_config()
-    raw["filter"].update(overrides)
-    raw["filter"]["blocks"] = list(blocks)
-    ref = Mekf(raw)
+    if isinstance(base, Path):
+        assert not overrides
+        ref = Mekf(base)
+    else:
+        raw = {k: dict(v) for k, v in base.items()}
+        raw["filter"].update(overrides)
+        ref = Mekf(raw)
+    blocks = ref.blocks[3:]
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "s.bin"
         export(path, duration_s, run_index)
@@ -305,10 +320,28 @@ def mekf_case(name, blocks, overrides, duration_s, run_index, gap_at_s=None, lag
             ref.update_quaternion(t, v[0:4])
             events.append([3, enc([t]), enc(v[0:4])])
     checkpoint()
-    cfg = {k: dict(ref.config[k]) for k in ("filter", "gate", "initial_sigma",
+    cfg = {k: dict(ref.config[k]) for k in ("epoch", "filter", "gate", "initial_sigma",
                                             "measurement_sigma", "process_noise")}
     return {"name": name, "blocks": list(blocks), "config": cfg, "init": init_hex,
             "events": events, "checkpoints": checkpoints}
+
+
+def config_cases():
+    """Every key of the reduced filter's config as Mekf loads it from its TOML: floats as
+    IEEE-754 hex (the board must parse flight/core/mekf_reduced_paper.py's literals to
+    these same doubles), other values as JSON."""
+    cfg = Mekf(REDUCED_TOML).config
+    out = []
+    for section in sorted(cfg):
+        for key in sorted(cfg[section]):
+            v = cfg[section][key]
+            if isinstance(v, float):
+                out.append([section, key, "f", enc([v])])
+            elif isinstance(v, list) and v and all(isinstance(x, float) for x in v):
+                out.append([section, key, "f", enc(v)])
+            else:
+                out.append([section, key, "j", v])
+    return out
 
 
 def make():
@@ -317,15 +350,22 @@ def make():
         "quat": quat_cases(rng), "triad": triad_cases(rng), "sun": sun_cases(rng),
         "gravity": gravity_cases(rng), "wmm": wmm_cases(rng), "frames": frames_cases(rng),
         "nmea": nmea_cases(np.random.default_rng(SEED + 1)),
+        "config": config_cases(),
         "mekf": [
-            # the paper scenario's settings (free fall, rate estimate, identity reset), 15 states
-            mekf_case("paper-15", ("b_a", "b_g"), {}, 4.0, 0),
+            # the board's filter: issue 22's recommendation as Mekf loads it from its TOML
+            # (21 states; b_a, s_g, gamma_g absorbed as added noise; free fall, rate
+            # estimate, identity reset)
+            mekf_case("reduced-21", REDUCED_TOML, {}, 4.0, 0),
             # the shipped default's settings (measured, sample rate, reset Jacobian), 24 states,
             # with a coasted gap, 50 ms GPS latency and a gated-out position
-            mekf_case("default-24", ("b_q", "b_p", "b_v", "b_a", "b_g"),
-                      {"specific_force_linearisation": "measured", "rate_linearisation_tau_s": 0.0,
+            mekf_case("default-24", paper_mekf_config(),
+                      {"blocks": ["b_q", "b_p", "b_v", "b_a", "b_g"],
+                       "specific_force_linearisation": "measured", "rate_linearisation_tau_s": 0.0,
                        "attitude_covariance_reset": "jacobian"}, 4.0, 1, gap_at_s=1.5,
                       lag_s=0.05, outlier_at_s=3.0),
+            # consider states (Schmidt-Kalman): the reduced filter with b_p and b_v carried
+            # at zero gain, 2 s
+            mekf_case("consider-21", reduced_mekf_config(), {"consider": ["b_p", "b_v"]}, 2.0, 2),
         ],
     }
 

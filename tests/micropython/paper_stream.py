@@ -104,13 +104,13 @@ def error_state(r_true, v_true, q_true, f):
             v_true[0] - x[3], v_true[1] - x[4], v_true[2] - x[5], d[0], d[1], d[2])
 
 
-def fly(path, config, blocks, on_propagate=None):
-    """Fly the scalar filter through the records in ``path``.
+def fly(path, config, on_propagate=None):
+    """Fly the scalar filter configured by ``config`` through the records in ``path``.
 
     Returns ``(filter, rows)``; each row is ``[t_s, 9 errors, 9 sigmas]`` at an
     output epoch. ``on_propagate(f)``, if given, runs after each IMU sample.
     """
-    f = ScalarMekf(config, blocks)
+    f = ScalarMekf(config)
     buf = bytearray(RECORD_BYTES)
     rows = []
     init = None

@@ -4,7 +4,7 @@
 by ``tests/micropython/make_vectors.py`` from the numpy reference code:
 :mod:`flight.math.quat`'s checked API, :mod:`flight.nav.triad`'s checked API,
 :mod:`flight.env.sun`, :mod:`flight.env.wmm`, :mod:`flight.env.gravity`, :mod:`flight.math.frames`,
-:class:`flight.nav.mekf.Mekf`; :mod:`drivers.nmea` run on CPython), evaluates every case with the numpy-free code
+:class:`flight.nav.mekf.Mekf`, the reduced filter's TOML; :mod:`drivers.nmea` run on CPython), evaluates every case with the numpy-free code
 (the flight variants of the shared modules and :mod:`flight.core`), and
 compares within ``REL_TOL`` relative to each quantity's scale. Floats travel
 as the hex of their IEEE-754 bytes, so nothing depends on either runtime's
@@ -190,7 +190,7 @@ def fly_mekf(case, config, on_checkpoint=None):
     """Fly a recorded sequence through the scalar filter; ``on_checkpoint(f, j)`` at each
     checkpoint. Events: ``[kind, t, values]`` with kind 0 IMU (w, f), 1 GPS position (z, rot),
     2 GPS velocity (z, rot), 3 quaternion (q), 9 checkpoint."""
-    f = ScalarMekf(config, tuple(case["blocks"]))
+    f = ScalarMekf(config)
     init = dec(case["init"])
     f.initialize(init[0], init[1:4], init[4:7], init[7:11], init[11:20])
     j = 0
@@ -241,6 +241,27 @@ def run_mekf(cases, c):
         fly_mekf(case, case["config"], check)
 
 
+def run_config(cases, c):
+    """The board's copy of the reduced filter (flight/core/mekf_reduced_paper.py, parsed by
+    this runtime) equals the TOML as CPython's Mekf loaded it: every key, floats to the bit."""
+    from flight.core.mekf_reduced_paper import CONFIG
+
+    seen = 0
+    for section, key, kind, want in cases:
+        got = CONFIG.get(section, {}).get(key)
+        if kind == "f":
+            w = dec(want)
+            g = (got,) if isinstance(got, float) else tuple(got) if got is not None else ()
+            c.equal(f"config {section}.{key}", enc(g) if len(g) == len(w) else g, want)
+        else:
+            c.equal(f"config {section}.{key}", got, want)
+        seen += 1
+    n = 0
+    for section in CONFIG:
+        n += len(CONFIG[section])
+    c.equal("config key count", n, seen)  # and no key the TOML does not have
+
+
 def run_nmea(cases, c):
     """drivers.nmea on this runtime: the same records and counters, exactly, as CPython's."""
     from nmea_stream import decode_bytes, records_json
@@ -253,7 +274,7 @@ def run_nmea(cases, c):
 
 GROUPS = (("quat", run_quat), ("triad", run_triad), ("sun", run_sun),
           ("gravity", run_gravity), ("wmm", run_wmm), ("frames", run_frames),
-          ("mekf", run_mekf), ("nmea", run_nmea))
+          ("config", run_config), ("mekf", run_mekf), ("nmea", run_nmea))
 
 
 def main(args=()):

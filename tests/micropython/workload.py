@@ -1,20 +1,36 @@
 """A steady filter cycle for the benchmark and the allocation checks (both runtimes).
 
-:class:`Workload` flies :class:`flight.core.mekf.ScalarMekf` (the paper
-scenario's settings, :data:`paper_run.PAPER_CONFIG`, at ``imu_rate_hz``) on a
-circular 400 km orbit with a slow body rate. Its measurements are generated
-from the filter's own state plus fixed small offsets, so that every update is
-accepted and does its full work (gain, Joseph form, reset), as in flight. No
-method allocates anything but float temporaries: the allocation checks
-(``alloc_check.py``, tests/test_micropython.py) run it.
+:class:`Workload` flies :class:`flight.core.mekf.ScalarMekf` (the board's filter,
+:data:`flight.core.mekf_reduced_paper.CONFIG`, at ``imu_rate_hz``; see
+:func:`config` for the variants) on a circular 400 km orbit with a slow body
+rate. Its measurements are generated from the filter's own state plus fixed
+small offsets, so that every update is accepted and does its full work (gain,
+Joseph form, reset), as in flight. No method allocates anything but float
+temporaries: the allocation checks (``alloc_check.py``, tests/test_micropython.py)
+run it.
 """
 
 import math
 import time
 
-from paper_run import PAPER_CONFIG
+from flight.core.mekf import OMEGA_EARTH_RAD_S, ScalarMekf
+from flight.core.mekf_reduced_paper import CONFIG
 
-from flight.core.mekf import DEFAULT_BLOCKS, OMEGA_EARTH_RAD_S, ScalarMekf
+VARIANTS = ("reduced", "consider")
+"""``reduced``: the board's filter as generated; ``consider``: the same with ``b_p``
+and ``b_v`` carried as consider states (the Schmidt-Kalman path of the update)."""
+
+
+def config(variant="reduced", imu_rate_hz=100.0):
+    """A copy of the board's filter configuration for ``variant`` at ``imu_rate_hz``."""
+    cfg = {k: dict(v) for k, v in CONFIG.items()}
+    cfg["filter"]["imu_rate_hz"] = imu_rate_hz
+    if variant == "consider":
+        cfg["filter"]["consider"] = ["b_p", "b_v"]
+    elif variant != "reduced":
+        raise ValueError("workload: unknown variant " + repr(variant))
+    return cfg
+
 
 R0_M = 6778137.0
 
@@ -36,10 +52,9 @@ def ticks_diff(a, b):
 class Workload:
     """The cycle: ``propagate()`` one IMU sample, ``update(kind)`` one measurement."""
 
-    def __init__(self, blocks=DEFAULT_BLOCKS, imu_rate_hz=100.0):
-        cfg = {k: dict(v) for k, v in PAPER_CONFIG.items()}
-        cfg["filter"]["imu_rate_hz"] = imu_rate_hz
-        self.f = ScalarMekf(cfg, blocks)
+    def __init__(self, variant="reduced", imu_rate_hz=100.0):
+        self.variant = variant
+        self.f = ScalarMekf(config(variant, imu_rate_hz))
         self.dt = 1.0 / imu_rate_hz
         self.k = 0
         self.rot = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
