@@ -13,6 +13,9 @@ tests/micropython/, docs/micropython.md):
 * ``chi2``    - chi-square quantiles for the innovation gates (both filters).
 * ``gravity`` - the zonal gravity core (J2..J6) that :mod:`flight.env.gravity` wraps.
 * ``mekf``    - the reduced-order MEKF on preallocated ``array('d')`` buffers.
+* ``mekf_reduced_paper`` - the board's filter configuration: issue 22's recommended
+  21-state filter, generated from ``flight/data/mekf_reduced_paper.toml``
+  (``deploy/micropython/make_config.py``; a board has no TOML parser).
 * ``executive`` - a minimal cyclic executive (rate groups, slip counting).
 
 The numpy-based modules (:mod:`flight.math.quat`, :mod:`flight.nav.triad`,
