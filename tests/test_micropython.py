@@ -251,6 +251,25 @@ def test_board_config_is_the_recommended_reduced_filter():
     assert f.q_accel > BOARD_CONFIG["process_noise"]["accel_m_s2_per_sqrt_hz"] ** 2
 
 
+def test_replay_board_epoch_is_the_configs():
+    """board_replay's Julian dates of t_s = 0 (the board's Earth rotation) are the config's
+    epoch as Mekf computes them (flight.math.timesys), and its CONFIG is the board's filter
+    with only the IMU rate changed."""
+    import board_replay
+
+    from flight.math.timesys import Epoch
+
+    ep = Epoch.from_iso(BOARD_CONFIG["epoch"]["utc"])
+    ms_day = 1e-3 / 86400.0  # 1 ms in days (a Julian date resolves ~40 us in a double)
+    assert board_replay.JD_TT0 == pytest.approx(ep.jd_tt(), abs=ms_day)
+    assert board_replay.JD_UT10 == pytest.approx(
+        ep.jd_ut1(BOARD_CONFIG["epoch"]["dut1_s"]), abs=ms_day)
+    for section, values in BOARD_CONFIG.items():
+        for key, value in values.items():
+            if (section, key) != ("filter", "imu_rate_hz"):
+                assert board_replay.CONFIG[section][key] == value, (section, key)
+
+
 def test_suite_passes_on_cpython(capsys):
     res = suite.main()
     assert res["failed"] == 0 and res["passed"] >= 400
