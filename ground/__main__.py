@@ -53,7 +53,7 @@ def _station(a):
 
 
 def _connect(text: str) -> str:
-    from ground.station import check_connect
+    from ground.ports import check_connect
 
     try:
         return check_connect(text)
@@ -135,7 +135,7 @@ def cmd_command(a) -> int:
 
 
 def cmd_replay(a) -> int:
-    from ground.station import Replay
+    from ground.replay import Replay
 
     rp = Replay(a.tlog).start()
     viewer = _viewer(a, rp, replay=rp)

@@ -21,7 +21,9 @@ from flight.link import signing, telemetry
 from flight.link.mavlink import halfsat as mav
 from flight.link.store_forward import RecordStore
 from flight.link.telemetry_link import UdpLink
-from ground.station import RecordTracker, Station, read_tlog
+from ground.records import RecordTracker
+from ground.station import Station
+from ground.tlog import read_tlog
 from tests.telemetry_fixtures import filled_snapshot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -235,7 +237,7 @@ def test_cli_refuses_key_inside_the_repository(tmp_path):
 
 @pytest.mark.parametrize("bad", [["set_message_interval", "HEARTBEAT"], ["nonsense"]])
 def test_encode_command_rejects_bad_arguments(bad):
-    from ground.station import encode_command
+    from ground.commands import encode_command
 
     with pytest.raises(ValueError):
         encode_command(bad[0], bad[1:])
@@ -354,7 +356,8 @@ def test_commands_go_only_to_the_authenticated_peer(tmp_path):
 
 
 def _handle_cost(n_records):
-    """Python line events of Station.handle for one live packet with ``n_records`` held."""
+    """Python line events of Station.handle for one live packet with ``n_records`` held
+    (in the modules it runs through: the station, the record tracker, the view state)."""
     from tests.test_signing import _line_events
 
     st = Station(f"udpin:127.0.0.1:{free_port()}", key=None)
@@ -366,7 +369,8 @@ def _handle_cost(n_records):
         enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         m = mav.MAVLink(None).decode(bytearray(hb.pack(enc)))
         st.handle(m, 1000.0)                            # warm: numbering starts
-        return _line_events(lambda: st.handle(m, 1000.1), "ground/station.py")
+        return _line_events(lambda: st.handle(m, 1000.1),
+                            ("ground/station.py", "ground/records.py", "ground/view_state.py"))
     finally:
         st.conn.close()
 
@@ -464,7 +468,7 @@ def _exec_stats(cpu_load):
 
 
 def test_alarm_stays_until_acknowledged_and_the_ack_is_logged():
-    from ground.station import ViewState
+    from ground.view_state import ViewState
 
     vs = ViewState(limits={"stale_s": 1e9})    # only the CPU alarm in play
     vs.update(_exec_stats(0.97), 100.0)          # over ALARM_LIMITS["cpu_load"] = 0.8
@@ -490,7 +494,7 @@ def test_alarm_stays_until_acknowledged_and_the_ack_is_logged():
 
 
 def test_event_history_keeps_more_than_the_last_few_with_severity_names():
-    from ground.station import ViewState
+    from ground.view_state import ViewState
 
     vs = ViewState()
     for k in range(30):

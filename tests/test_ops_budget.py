@@ -128,7 +128,7 @@ def test_long_event_texts_arrive_whole_in_chunks(tmp_path):
         joined.append("".join(c.text for c in chunks))
     assert joined == [long_text, exact]
     # the ground station joins them the same way
-    from ground.station import ViewState
+    from ground.view_state import ViewState
 
     gs = ViewState()
     for m in texts:

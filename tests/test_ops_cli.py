@@ -132,7 +132,7 @@ def test_replay_state_folder_removed_when_the_run_raises(tmp_path, monkeypatch):
 
 def test_ground_replay_leaves_no_temporary_folder(tmp_path):
     from flight.link.mavlink import halfsat as mav
-    from ground.station import TlogWriter
+    from ground.tlog import TlogWriter
 
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     w = TlogWriter(tmp_path / "a.tlog")

@@ -201,7 +201,7 @@ def test_every_cli_and_viewer_command_is_implemented(qgc):
     """REQ-OPS-MAV: each command the ground CLI and viewer offer is ACCEPTED or refused as
     documented, never UNSUPPORTED; reset_filter restarts the filter, reboot stops the
     executive through its normal path."""
-    from ground.station import COMMANDS, encode_command
+    from ground.commands import COMMANDS, encode_command
 
     html = (ROOT / "ground" / "viewer" / "index.html").read_text()
     offered = {n for n in COMMANDS if f"<option>{n}</option>" in html}
@@ -239,7 +239,7 @@ def test_reset_filter_before_initialisation_is_temporarily_rejected(qgc):
 
 def test_ground_view_names_the_mode():
     """The station's view (and the viewer's executive table) shows SAFE, not 1."""
-    from ground.station import ViewState
+    from ground.view_state import ViewState
 
     vs = ViewState()
     vs.update(ML.MAVLink_heartbeat_message(ML.MAV_TYPE_SPACECRAFT_ORBITER, ML.MAV_AUTOPILOT_GENERIC,

@@ -8,7 +8,8 @@ import pytest
 
 from flight.link import telemetry
 from flight.link.store_forward import RecordStore
-from ground.station import Replay, TlogWriter, read_tlog
+from ground.replay import Replay
+from ground.tlog import TlogWriter, read_tlog
 from tests.telemetry_fixtures import FakeLink, filled_snapshot
 
 

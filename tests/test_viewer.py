@@ -20,7 +20,9 @@ from flight.link import telemetry
 from flight.link.mavlink import halfsat as mav
 from flight.link.store_forward import RecordStore
 from flight.link.telemetry_link import UdpLink
-from ground.station import Replay, Station, read_tlog
+from ground.replay import Replay
+from ground.station import Station
+from ground.tlog import read_tlog
 from ground.viewer.server import ViewerServer
 from tests.telemetry_fixtures import filled_snapshot
 

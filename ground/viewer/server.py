@@ -27,7 +27,7 @@ Endpoints:
 * ``POST /api/params/refresh``, ``POST /api/backlog``
 * ``POST /api/replay`` ``{"action": "seek"|"speed"|"play"|"pause", "value": ...}``
 * ``POST /api/alarm/ack`` ``{"key": ...}`` -> the alarm's entry (live and replay):
-  logged as a ground event and on stderr (:meth:`ground.station.ViewState.acknowledge`)
+  logged as a ground event and on stderr (:meth:`ground.view_state.ViewState.acknowledge`)
 """
 
 from __future__ import annotations
