@@ -67,9 +67,9 @@ Framing rules (documented choices)
   0..:data:`GGA_QUALITY_MAX`, satellites used outside 0..:data:`SATS_USED_MAX`
   and a GSA fix mode outside 1..3 are malformed (the reason names the field).
 
-Size: one sentence grammar: eleven sentence types, each a NamedTuple and its parser,
-sharing about twenty field validators; a split per sentence would scatter the validators
-they share.
+Size: one sentence grammar: ten sentence types (the nine of :data:`SENTENCE_TYPES` and
+u-blox PUBX,00), each a NamedTuple and its parser, sharing about twenty field validators;
+a split per sentence would scatter the validators they share.
 """
 
 from __future__ import annotations
