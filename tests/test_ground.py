@@ -551,3 +551,43 @@ def test_command_log_records_results_timeouts_and_param_echoes(tmp_path):
     assert log[3]["result_name"] == "no ACK in 0.3 s" and log[3]["ack_t"] is None
     assert all(c["ack_t"] >= c["t"] for c in log[:3])
     assert json.loads(st.state.snapshot())["commands"] == json.loads(json.dumps(log))
+
+
+def test_package_docstring_names_every_ground_module():
+    """ground/__init__'s module list (issue 19) names each module and subpackage of ground/."""
+    import ast
+
+    root = Path(__file__).resolve().parent.parent / "ground"
+    doc = ast.get_docstring(ast.parse((root / "__init__.py").read_text()))
+    names = {p.stem for p in root.glob("*.py") if p.stem != "__init__"}
+    names |= {d.name for d in root.iterdir() if (d / "__init__.py").is_file()}
+    assert {"station", "view_state", "records", "viewer"} <= names
+    assert [n for n in sorted(names) if f"``{n}``" not in doc] == []
+
+
+def test_every_ground_name_imported_in_the_repository_exists():
+    """Every ``from ground.X import Y`` in the tree (bench, hil, tests, ground, also inside
+    functions: imports done only when a path runs) names something ``ground.X`` has, so a
+    moved name cannot leave a caller behind (bench/telemetry.py imports RecordTracker from
+    ground.station, which re-exports it)."""
+    import ast
+    import importlib
+
+    root = Path(__file__).resolve().parent.parent
+    seen, missing = 0, []
+    for top in ("bench", "hil", "tests", "ground", "tools"):
+        for p in sorted((root / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(p.read_text(), str(p))):
+                if (isinstance(node, ast.ImportFrom) and node.level == 0 and node.module
+                        and node.module.split(".")[0] == "ground"):
+                    mod = importlib.import_module(node.module)
+                    for a in node.names:
+                        seen += 1
+                        if not hasattr(mod, a.name):
+                            try:
+                                importlib.import_module(f"{node.module}.{a.name}")
+                            except ImportError:
+                                missing.append(f"{p.relative_to(root)}:{node.lineno} "
+                                               f"{node.module}.{a.name}")
+    assert seen >= 20, seen
+    assert missing == []
