@@ -61,7 +61,7 @@ def run_pack(n=2000):
 
 
 def _ground_cost(n_records: int, old: bool, n: int = 200) -> float:
-    from ground.station import RecordTracker
+    from ground.records import RecordTracker
 
     tr = RecordTracker()
     for k in range(n_records):

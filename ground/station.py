@@ -14,7 +14,6 @@
 * Every accepted live message updates a :class:`ground.view_state.ViewState`, which the
   web viewer shows; :class:`ground.replay.Replay` plays a tlog into one instead.
 
-``RecordTracker`` is also importable from here (``bench/telemetry.py`` uses this path).
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ from ground.records import RecordTracker
 from ground.tlog import TlogWriter
 from ground.view_state import ViewState
 
-__all__ = ["Station", "RecordTracker"]
+__all__ = ["Station"]
 
 
 class Station:
