@@ -13,7 +13,6 @@
   the mission key (:mod:`flight.link.signing`), with a persistent signing timestamp.
 * Every accepted live message updates a :class:`ground.view_state.ViewState`, which the
   web viewer shows; :class:`ground.replay.Replay` plays a tlog into one instead.
-
 """
 
 from __future__ import annotations
