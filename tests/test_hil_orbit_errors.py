@@ -125,6 +125,23 @@ def test_field_model_error_is_correlated_over_its_time_constant():
     assert abs(rho - math.exp(-1.0)) < 0.06
 
 
+@pytest.mark.parametrize("n", [1, 7, 256, 257, 3000])
+def test_gauss_markov_blocks_are_the_sample_recursion(n):
+    """The blocked evaluation equals x_k = phi x_{k-1} + w_k sample by sample (Gelb 1974,
+    table 3.4-1), written here as the loop, on the same draws, across block boundaries."""
+    dt, tau, sig = 0.05, 30.0, np.array([1.0, 2.0, 3.0])
+    phi = math.exp(-dt / tau)
+    rng = np.random.default_rng(5)
+    w = rng.standard_normal((n, 3)) * (sig * math.sqrt(1.0 - phi * phi))
+    x = rng.standard_normal(3) * sig
+    ref = np.empty((n, 3))
+    for k in range(n):
+        x = phi * x + w[k]
+        ref[k] = x
+    got = es.gauss_markov(np.random.default_rng(5), n, 3, dt, sig, tau)
+    np.testing.assert_allclose(got, ref, rtol=0.0, atol=1e-12)
+
+
 def test_ring_current_is_dst_along_the_geomagnetic_axis_and_grows_to_storm():
     """Centred-dipole north pole of IGRF-13 at 2020.0: 80.59 N, 73.17 W (WHOI table of the
     DGRF/IGRF poles); it moves < 0.1 deg/yr, so WMM2025's is within 0.4 / 1 deg of it."""

@@ -39,11 +39,31 @@ def test_velocity_innovation_of_a_tumbling_antenna_is_noise_free(kernels):
     innov = f.stats[Meas.VELOCITY].innovation
     # what remains is the neglected omega_E x A^T l (4e-6 m/s) and the b_v prior
     assert np.max(np.abs(innov)) < 2e-5, innov
-    # without the compensation the same measurement would leave omega x l in the innovation
-    g = Mekf(config_from_mapping({"filter": {"kernels": kernels, "lever_arm_body_m": lever}}))
+    # without the compensation (a filter without the lever arm: the velocity model has no
+    # other lever-arm term) the same measurement would leave omega x l in the innovation
+    g = Mekf(config_from_mapping({"filter": {"kernels": kernels}}))
     g.initialize(0.0, [6.778e6, 1.0e5, 2.0e5], [10.0, 7668.0, 5.0], q0)
     for k in range(1, 11):
         g.propagate(k * 0.01, w, [0.0, 0.0, 0.0])
-    g._has_lever_arm = False
     assert g.update_gps_velocity(t, z, 0.01)
     assert np.max(np.abs(np.asarray(g.stats[Meas.VELOCITY].innovation) - m.T @ lv)) < 2e-5
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_lever_arm_cycle_allocates_nothing(kernels):
+    """The steady cycle of every update kind (tests/test_mekf.py's) with a lever arm and the
+    bias random walks: the lever-arm velocity term reads views of the live buffers (no
+    per-update lists), and compiled, the one-call Workspace.gps removes it itself (the
+    whole path, which the walks no longer turn off)."""
+    from tests.test_mekf import HAVE_COMPILED_CORE, _filter, steady_cycle_allocation
+
+    if kernels == "compiled" and not HAVE_COMPILED_CORE:
+        pytest.skip("flight.nav._mekf_core not built")
+    m = _filter(filter__kernels=kernels, filter__lever_arm_body_m=[0.05, -0.02, 0.03],
+                process_noise__gyro_bias_rad_s2_per_sqrt_hz=6.4e-6,
+                process_noise__accel_bias_m_s3_per_sqrt_hz=1.3e-4)
+    assert m._whole == (kernels == "compiled")
+    net, peak = steady_cycle_allocation(m)
+    assert m.stats[Meas.VELOCITY].accepted > 1000
+    assert net <= 128  # the bounds of test_mekf.test_steady_state_cycle_allocates_nothing
+    assert peak < 12000

@@ -143,16 +143,28 @@ _IN_ORBIT = {"specific_force_linearisation": "free_fall", "rate_linearisation_ta
              "rate_quiet_s": 2.0, "attitude_covariance_reset": "identity"}
 
 
-@pytest.mark.parametrize("extra", [{"covariance_mode": "per_sample"},
-                                   {"covariance_mode": "accumulated"},
-                                   {"covariance_mode": "per_sample", **_IN_ORBIT},
-                                   {"blocks": ["b_q", "b_p", "b_g"]}],
-                         ids=["per_sample", "accumulated", "in_orbit", "reduced"])
-def test_one_call_methods_fly_the_python_methods_bit_identically(extra):
+# the bias random walks of the orbit scenario (hil/scenarios/orbit.toml), 100x larger so that
+# their share of the b_g and b_a variances is far above rounding over the sequence
+_BIAS_WALKS = {"gyro_bias_rad_s2_per_sqrt_hz": 6.4e-4, "accel_bias_m_s3_per_sqrt_hz": 1.3e-2}
+
+
+@pytest.mark.parametrize("extra, walks", [({"covariance_mode": "per_sample"}, None),
+                                          ({"covariance_mode": "accumulated"}, None),
+                                          ({"covariance_mode": "per_sample", **_IN_ORBIT}, None),
+                                          ({"blocks": ["b_q", "b_p", "b_g"]}, None),
+                                          ({"covariance_mode": "per_sample", **_IN_ORBIT},
+                                           _BIAS_WALKS),
+                                          ({"blocks": ["b_p", "b_v", "b_a", "b_g"]},
+                                           _BIAS_WALKS)],
+                         ids=["per_sample", "accumulated", "in_orbit", "reduced",
+                              "in_orbit_bias_walks", "reduced_bias_walks"])
+def test_one_call_methods_fly_the_python_methods_bit_identically(extra, walks):
     cfg = {"filter": {"blocks": list(BLOCK_NAMES), "kernels": "compiled",
                       "lever_arm_body_m": [0.05, -0.02, 0.1], **extra}}
+    if walks:
+        cfg["process_noise"] = dict(walks)
     a, b = Mekf(cfg), Mekf(cfg)
-    assert a._whole and b._whole
+    assert a._whole and b._whole  # bias walks and the lever arm included (issue 20)
     b._whole = False
     a._ws = counting = _Counting(a._ws)
     _fly(a, b, seed=4, steps=2000)

@@ -1743,6 +1743,8 @@ typedef struct {
     Arr thr[3];           /* InnovationStats.threshold of position, velocity, quaternion */
     Arr rate[3];          /* the rate linearisation point's u7_lin, rate_fast, rate_slow */
     Arr plausible;        /* Health's bound of a plausible estimate per error state */
+    double q_bg, q_ba;    /* bias random walks: gyro (rad/s^2)^2/Hz, accel (m/s^3)^2/Hz */
+    Py_ssize_t i_bg, i_ba; /* first state of b_g and b_a, or -1 */
     PyObject *stats;      /* the filter's InnovationStats tuple */
     PyObject *status_cache, *status_fn; /* layout._STATUS_CACHE and layout._status_word */
     PyObject *rej_gate, *rej_invalid, *rej_none; /* Reject.GATE, .INVALID, .NONE */
@@ -1787,6 +1789,8 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
     memset(w->rate, 0, sizeof(w->rate));
     memset(&w->plausible, 0, sizeof(w->plausible));
     w->bound = 0;
+    w->q_bg = w->q_ba = 0.0;
+    w->i_bg = w->i_ba = -1;
     w->stats = w->status_cache = w->status_fn = NULL;
     w->rej_gate = w->rej_invalid = w->rej_none = NULL;
     Arr *a = w->a;
@@ -2517,13 +2521,63 @@ static int update_window(PyObject *d, double t_meas, double sum, double var)
     return !(t - max_lat <= t_meas && t_meas <= t + 1.5 * dtn);
 }
 
+/* Propagation._add_bias_walk(h): P_bg,bg += q_bg h I and P_ba,ba += q_ba h I on the
+ * diagonal (the same additions in the same order as the Python). */
+static void bias_walk(Workspace *w, double h)
+{
+    double *p = w->a[W_P].p;
+    const Py_ssize_t n = w->n;
+    double dq = w->q_bg * h;
+    if (w->i_bg >= 0)
+        for (Py_ssize_t j = w->i_bg; j < w->i_bg + 3; j++)
+            p[j * (n + 1)] += dq;
+    dq = w->q_ba * h;
+    if (w->i_ba >= 0)
+        for (Py_ssize_t j = w->i_ba; j < w->i_ba + 3; j++)
+            p[j * (n + 1)] += dq;
+}
+
+/* GpsModels._remove_lever_arm_velocity: z <- z - R^T A^T (omega x l), omega the last
+ * corrected gyro sample (u7[3:6]), A = A(q) as flight.core.kernels.dcm, R the ECEF ->
+ * GCRF rotation at the measurement time; the Python's operations in its order. -1 on
+ * error (rot does not fit). */
+static int lever_velocity(Workspace *w, PyObject *rot, double z[3])
+{
+    Arr r;
+    r.held = 0;
+    if (arr_get(rot, &r, 2, 3, 3, 0, "rot") < 0) {
+        arr_release(&r, 1);
+        return -1;
+    }
+    const Arr *a = w->a;
+    const double w0 = AV(a[W_U7], 3), w1 = AV(a[W_U7], 4), w2 = AV(a[W_U7], 5);
+    const double l0 = AV(a[W_LEVER], 0), l1 = AV(a[W_LEVER], 1), l2 = AV(a[W_LEVER], 2);
+    const double c0 = w1 * l2 - w2 * l1, c1 = w2 * l0 - w0 * l2, c2 = w0 * l1 - w1 * l0;
+    const double x = AV(a[W_Q], 0), y = AV(a[W_Q], 1), zq = AV(a[W_Q], 2), qw = AV(a[W_Q], 3);
+    const double xx = x * x, yy = y * y, zz = zq * zq;
+    const double xy = x * y, xz = x * zq, yz = y * zq;
+    const double wx = qw * x, wy = qw * y, wz = qw * zq;
+    const double a00 = 1.0 - 2.0 * (yy + zz), a01 = 2.0 * (xy + wz), a02 = 2.0 * (xz - wy);
+    const double a10 = 2.0 * (xy - wz), a11 = 1.0 - 2.0 * (xx + zz), a12 = 2.0 * (yz + wx);
+    const double a20 = 2.0 * (xz + wy), a21 = 2.0 * (yz - wx), a22 = 1.0 - 2.0 * (xx + yy);
+    const double g0 = a00 * c0 + a10 * c1 + a20 * c2; /* A^T c: GCRF */
+    const double g1 = a01 * c0 + a11 * c1 + a21 * c2;
+    const double g2 = a02 * c0 + a12 * c1 + a22 * c2;
+    z[0] = z[0] - (AT(r, 0, 0) * g0 + AT(r, 1, 0) * g1 + AT(r, 2, 0) * g2);
+    z[1] = z[1] - (AT(r, 0, 1) * g0 + AT(r, 1, 1) * g1 + AT(r, 2, 1) * g2);
+    z[2] = z[2] - (AT(r, 0, 2) * g0 + AT(r, 1, 2) * g1 + AT(r, 2, 2) * g2);
+    arr_release(&r, 1);
+    return 0;
+}
+
 PyDoc_STRVAR(ws_gps_doc,
 "gps(filter, kind, t_s, z_ecef, sigma) -> bool or None\n"
 "\n"
 "Mekf.update_gps_position (kind 0) or the 3-d update_gps_velocity (kind 1) in one call:\n"
-"input conversion, pre-checks, Earth rotation at t_s, update(), gate and bookkeeping on\n"
-"the filter's attributes. None (nothing changed): not the nominal call, the Python\n"
-"method decides.");
+"input conversion, pre-checks, Earth rotation at t_s, the velocity's lever-arm term\n"
+"R^T A^T (omega x l) removed (kind 1, when the filter's _ws_flags has the lever bit),\n"
+"update(), gate and bookkeeping on the filter's attributes. None (nothing changed): not\n"
+"the nominal call, the Python method decides.");
 
 static PyObject *py_ws_gps(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -2550,6 +2604,15 @@ static PyObject *py_ws_gps(Workspace *w, PyObject *const *args, Py_ssize_t nargs
     PyObject *eo = PyDict_GetItemWithError(d, K[K_EO]);
     PyObject *rot = eo == NULL ? NULL : PyObject_GetAttr(eo, K[K_ECEF_TO_GCRF]);
     if (rot == NULL) {
+        Py_DECREF(d);
+        return NULL;
+    }
+    long wflags;
+    if (kind == 1 && (lget(d, K_WS_FLAGS, &wflags) || ((wflags & WF_LEVER)
+                                                       && lever_velocity(w, rot, z) < 0))) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_AttributeError, "Workspace: _ws_flags");
+        Py_DECREF(rot);
         Py_DECREF(d);
         return NULL;
     }
@@ -2712,7 +2775,8 @@ PyDoc_STRVAR(ws_propagate_doc,
 "propagate(filter, t_s, omega_meas, f_meas) -> MekfStatus or None\n"
 "\n"
 "Mekf.propagate of one nominal IMU sample in one call: input conversion and checks,\n"
-"counters, the IMU correction refresh, the rate linearisation point, imu_sample, step,\n"
+"counters, the IMU correction refresh, the rate linearisation point, imu_sample, the\n"
+"gyro and accelerometer bias random walks (bind's q_bg, q_ba), step,\n"
 "time and the 10 Hz integrity check (its repairs through the filter's _check_invariants).\n"
 "None (nothing changed) for every other\n"
 "sample (bad input, time backwards or jumping, a coasted gap, the 1 Hz gravity-gradient\n"
@@ -2786,6 +2850,8 @@ static PyObject *py_ws_propagate(Workspace *w, PyObject *const *args, Py_ssize_t
         goto error;
     if (lget(d, K_ST, &st))
         goto error;
+    if (w->q_bg > 0.0 || w->q_ba > 0.0) /* Propagation._step: the walks before the step */
+        bias_walk(w, h);
     if (st & ST_REINIT) {
         ws_step_core(w, h, hp, have_prev, (int)degree, 0);
     } else {
@@ -2820,20 +2886,34 @@ error:
 
 PyDoc_STRVAR(ws_bind_doc,
 "bind(thresholds, stats, status_cache, status_word, reject_gate, reject_invalid,\n"
-"     reject_none, rate, plausible_lim)\n"
+"     reject_none, rate, plausible_lim, q_bg, q_ba, i_bg, i_ba)\n"
 "\n"
 "What propagate / gps / quaternion need besides the filter's attributes: the gate\n"
 "thresholds by dimension of position, velocity and quaternion (three float64 (4,)\n"
 "arrays), the InnovationStats tuple, layout._STATUS_CACHE and layout._status_word, and\n"
 "the Reject members GATE, INVALID and NONE, and the rate linearisation point's arrays\n"
-"(u7_lin, rate_fast, rate_slow), and Health's plausible_lim. Once, by Mekf.__init__.");
+"(u7_lin, rate_fast, rate_slow), and Health's plausible_lim, and the bias random walks\n"
+"of propagate: the gyro's and accelerometer's spectral densities q_bg ((rad/s^2)^2/Hz)\n"
+"and q_ba ((m/s^3)^2/Hz), >= 0, and the first state of b_g and b_a (-1: not estimated).\n"
+"Once, by Mekf.__init__.");
 
 static PyObject *py_ws_bind(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 9, "bind") < 0)
+    if (check_nargs(nargs, 13, "bind") < 0)
         return NULL;
     if (w->bound) {
         PyErr_SetString(PyExc_RuntimeError, "bind: already bound");
+        return NULL;
+    }
+    const double q_bg = PyFloat_AsDouble(args[9]), q_ba = PyFloat_AsDouble(args[10]);
+    const Py_ssize_t i_bg = PyLong_AsSsize_t(args[11]), i_ba = PyLong_AsSsize_t(args[12]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (!(q_bg >= 0.0 && q_bg < INFINITY && q_ba >= 0.0 && q_ba < INFINITY)
+        || i_bg < -1 || i_bg + 3 > w->n || i_ba < -1 || i_ba + 3 > w->n
+        || (q_bg > 0.0 && i_bg < 0) || (q_ba > 0.0 && i_ba < 0)) {
+        PyErr_SetString(PyExc_ValueError, "bind: bias walks must be finite and >= 0, each "
+                                          "with its block's first state in range");
         return NULL;
     }
     PyObject *thr = args[0];
@@ -2867,6 +2947,10 @@ static PyObject *py_ws_bind(Workspace *w, PyObject *const *args, Py_ssize_t narg
         Py_INCREF(args[1 + i]);
         *dst[i] = args[1 + i];
     }
+    w->q_bg = q_bg;
+    w->q_ba = q_ba;
+    w->i_bg = i_bg;
+    w->i_ba = i_ba;
     w->bound = 1;
     Py_RETURN_NONE;
 }

@@ -247,11 +247,21 @@ def gauss_markov(rng: np.random.Generator, n: int, dim: int, dt_s: float, sigma,
     phi = math.exp(-dt_s / tau_s)
     w = rng.standard_normal((n, dim)) * (sig * math.sqrt(1.0 - phi * phi))
     x0 = rng.standard_normal(dim) * sig
+    # the recursion y_k = w_k + phi y_{k-1} (y_{-1} = x0) in blocks of L samples, each one
+    # product: y[k0 + i] = sum_{j <= i} phi^(i - j) w[k0 + j] + phi^(i + 1) y[k0 - 1]
+    # (numpy only: scipy is not a hil dependency; equal to the sample loop to rounding)
+    ell = min(n, 256)
+    i = np.arange(ell)
+    expo = i[:, None] - i[None, :]
+    tri = np.where(expo >= 0, phi ** np.maximum(expo, 0), 0.0)  # (L, L) lower triangular
+    carry = phi ** (i + 1.0)
     y = np.empty((n, dim))
-    prev = phi * x0
-    for k in range(n):  # the recursion itself (numpy only: scipy is not a hil dependency)
-        np.add(w[k], prev, out=y[k])
-        np.multiply(y[k], phi, out=prev)
+    prev = x0
+    for k0 in range(0, n, ell):
+        m = min(ell, n - k0)
+        np.matmul(tri[:m, :m], w[k0:k0 + m], out=y[k0:k0 + m])
+        y[k0:k0 + m] += carry[:m, None] * prev
+        prev = y[k0 + m - 1]
     return y
 
 
@@ -298,6 +308,7 @@ class EmulatedErrors:
         rng_mag, rng_css = np.random.default_rng(s[2]), np.random.default_rng(s[3])
         self._rng_imu = np.random.default_rng(s[4])
         m = self.cfg["magnetometer"]
+        self._css_rot: np.ndarray | None = None
         self.drawn: dict[str, np.ndarray] = {}
         if m["enabled"]:
             self.drawn["hard_iron_nt"] = (np.asarray(m["hard_iron_nt"])
@@ -406,10 +417,14 @@ class EmulatedErrors:
     # --------------------------------------------------------- sun sensor
 
     def css_rotation(self) -> np.ndarray:
-        """Body -> sun-sensor frame matrix (identity when the source is off)."""
-        if not self.cfg["sun_sensor"]["enabled"]:
-            return np.eye(3)
-        return _small_rotation(self.drawn["css_misalignment_rad"])
+        """Body -> sun-sensor frame matrix (identity when the source is off); read-only, made
+        once (the albedo current of every sample rotates by it)."""
+        if self._css_rot is None:
+            rot = (_small_rotation(self.drawn["css_misalignment_rad"])
+                   if self.cfg["sun_sensor"]["enabled"] else np.eye(3))
+            rot.flags.writeable = False
+            self._css_rot = rot
+        return self._css_rot
 
     def albedo_currents(self, faces: np.ndarray, i0_a: float, r_gcrf_m, sun_hat_gcrf,
                         a_body_gcrf) -> np.ndarray:

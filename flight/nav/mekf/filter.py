@@ -130,6 +130,11 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
                          "s_g": self.s_g, "gamma_g": self.gamma_g}
         self.lever_arm_body_m = np.array(fcfg["lever_arm_body_m"], dtype=float)
         self._has_lever_arm = bool(np.any(self.lever_arm_body_m != 0.0))
+        # the GPS velocity's lever-arm term reads these as floats (GpsModels
+        # ._remove_lever_arm_velocity): views of the live buffers, no per-update list
+        self._lever_mv = memoryview(self.lever_arm_body_m)
+        self._rot_mv: memoryview | None = None  # of eo.ecef_to_gcrf, for the eo it was made of
+        self._rot_eo = None
         self._i_bp = self.index["b_p"].start if "b_p" in self.index else -1
         self._i_bv = self.index["b_v"].start if "b_v" in self.index else -1
 
@@ -183,6 +188,8 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         # ---- work arrays (propagation); see _build_phi for the factorisation
         self._u7 = np.zeros(7)  # [f_hat (m/s^2), omega_hat (rad/s), 1], body
         self._u7[6] = 1.0
+        self._u7_mv = memoryview(self._u7)  # element reads as floats (the lever-arm term)
+        self._q_mv = memoryview(self.q)
         self._f_hat = self._u7[0:3]
         self._omega_hat = self._u7[3:6]
         # the point [f, omega, 1] at which Phi is evaluated: _u7 itself, or _u7_lin with
@@ -388,16 +395,19 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         # for every other call, which the Python below then handles), unless a subclass
         # intercepts a step the call would skip
         self._rate_point = self._u_phi is self._u7_lin  # Workspace.propagate: Python path
-        # (the gyro and accelerometer bias random walks are added in the Python step: a
-        # filter with either keeps the step-by-step path)
-        self._whole = (self._fast and self._fast_step and self.q_gyro_bias == 0.0
-                       and self.q_accel_bias == 0.0
-                       and all(getattr(type(self), f) is getattr(Mekf, f) for f in _WHOLE_SKIPS))
+        # (the gyro and accelerometer bias random walks are added inside Workspace.propagate,
+        # and the GPS velocity's lever-arm term removed inside Workspace.gps)
+        self._whole = (self._fast and self._fast_step
+                       and all(getattr(type(self), f) is getattr(Mekf, f)
+                               for f in _WHOLE_SKIPS + ("_add_bias_walk",
+                                                        "_remove_lever_arm_velocity")))
         if self._whole:
             self._ws.bind(tuple(self.stats[k].threshold for k in range(3)), self.stats,
                           _layout._STATUS_CACHE, _status_word, Reject.GATE, Reject.INVALID,
                           Reject.NONE, (self._u7_lin, self._rate_fast, self._rate_slow),
-                          self._plausible_lim)
+                          self._plausible_lim, float(self.q_gyro_bias), float(self.q_accel_bias),
+                          self.index["b_g"].start if "b_g" in self.index else -1,
+                          self.index["b_a"].start if "b_a" in self.index else -1)
         self._step_flags = (_WS_COV | (_WS_ACC if self.accumulate else 0)
                             | (_WS_RATE if self.rate_tau_s > 0.0 else 0))
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)

@@ -88,12 +88,8 @@ class GpsModels:
         measurement, the prediction and the Jacobian onto local North and East
         at the filter's geodetic position.
         """
-        if self._whole and not horizontal_only:  # in one compiled call (else None)
-            v = v_ecef_m_s
-            if self._has_lever_arm:  # the antenna's velocity about the IMU, removed first
-                v = self._remove_lever_arm_velocity(t_s if type(t_s) is float else _float(t_s),
-                                                    *_floats3(v_ecef_m_s))
-            a = self._ws.gps(self, 1, t_s, v, sigma_m_s)
+        if self._whole and not horizontal_only:  # in one compiled call, lever arm included
+            a = self._ws.gps(self, 1, t_s, v_ecef_m_s, sigma_m_s)  # (else None)
             if a is not None:
                 return a
         if type(t_s) is not float:
@@ -158,13 +154,21 @@ class GpsModels:
             return z0, z1, z2
         if t_s != self._earth_t:
             self._update_earth(t_s)
-        w0, w1, w2 = self._omega_hat.tolist()
-        l0, l1, l2 = self.lever_arm_body_m.tolist()
+        # floats read from views of the live buffers (made once; no per-update lists): the
+        # corrected rate _omega_hat = _u7[3:6], the lever arm, q and the Earth rotation (a
+        # view of the current eo's matrix, remade only when eo is replaced)
+        u, lv, q = self._u7_mv, self._lever_mv, self._q_mv
+        w0, w1, w2 = u[3], u[4], u[5]
+        l0, l1, l2 = lv[0], lv[1], lv[2]
         c0, c1, c2 = w1 * l2 - w2 * l1, w2 * l0 - w0 * l2, w0 * l1 - w1 * l0  # omega x l, body
-        a00, a01, a02, a10, a11, a12, a20, a21, a22 = kern.dcm(*self.q.tolist())
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = kern.dcm(q[0], q[1], q[2], q[3])
         g0 = a00 * c0 + a10 * c1 + a20 * c2  # A^T c: GCRF
         g1 = a01 * c0 + a11 * c1 + a21 * c2
         g2 = a02 * c0 + a12 * c1 + a22 * c2
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.eo.ecef_to_gcrf.tolist()
-        return (z0 - (r00 * g0 + r10 * g1 + r20 * g2), z1 - (r01 * g0 + r11 * g1 + r21 * g2),
-                z2 - (r02 * g0 + r12 * g1 + r22 * g2))
+        if self._rot_eo is not self.eo:
+            self._rot_mv = memoryview(self.eo.ecef_to_gcrf)
+            self._rot_eo = self.eo
+        r = self._rot_mv
+        return (z0 - (r[0, 0] * g0 + r[1, 0] * g1 + r[2, 0] * g2),
+                z1 - (r[0, 1] * g0 + r[1, 1] * g1 + r[2, 1] * g2),
+                z2 - (r[0, 2] * g0 + r[1, 2] * g1 + r[2, 2] * g2))
