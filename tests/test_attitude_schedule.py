@@ -169,6 +169,55 @@ def test_vector_source_with_b_q_is_refused_naming_key_and_file():
     assert config_from_mapping(ok, "veh.toml")["filter"]["attitude_source"] == "vectors"
 
 
+def test_vector_source_takes_b_q_as_a_consider_state_only():
+    """A consider b_q (the direction sensors' common misalignment) is accepted, an estimated
+    one refused."""
+    raw = {"filter": {"attitude_source": "vectors", "consider": ["b_q"]}}
+    assert config_from_mapping(raw, "veh.toml")["filter"]["consider"] == ["b_q"]
+    raw["filter"]["consider"] = ["b_g"]
+    with pytest.raises(ConfigError) as e:
+        config_from_mapping(raw, "veh.toml")
+    assert e.value.key == "filter.blocks" and "consider" in str(e.value)
+
+
+def _consider_filter(source, sigma_bq):
+    blocks = ["b_q", "b_p", "b_v", "b_g"]
+    cfg = {"filter": {"attitude_source": source, "blocks": blocks,
+                      "consider": ["b_q"] if source == "vectors" else []},
+           "initial_sigma": {"b_q_rad": sigma_bq},
+           "process_noise": {"gyro_rad_s_per_sqrt_hz": 1e-7}}
+    f = Mekf(config_from_mapping(cfg))
+    f.initialize(0.0, [6.778e6, 0.0, 0.0], [0.0, 7668.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+    return f
+
+
+def test_consider_b_q_bounds_the_attitude_and_rotates_the_vector_updates():
+    """z = dalpha + b_q + n with b_q a constant the updates cannot learn: after N updates of
+    white noise sigma_n the attitude variance is sigma_bq^2 + sigma_n^2 / N (the least-squares
+    mean of N samples plus the constant), not sigma_n^2 / N; b_q's estimate stays zero. The
+    direction update sees the same rotation: H_b_q = H_dalpha (and none in the paper's
+    biased-quaternion mode, where b_q belongs to the derived quaternion alone)."""
+    sig_bq, sig_n, n_upd = 0.0133, 1e-3, 400
+    f = _consider_filter("vectors", sig_bq)
+    cov = np.eye(3) * sig_n ** 2
+    for k in range(1, n_upd + 1):
+        f.propagate(k * 0.01, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        assert f.update_quaternion(k * 0.01, [0.0, 0.0, 0.0, 1.0], "inertial", cov)
+    want = math.sqrt(sig_bq ** 2 + sig_n ** 2 / n_upd)
+    np.testing.assert_allclose(f.sigma("att"), want, rtol=0.02)
+    assert np.all(f.sensor_error("b_q") == 0.0)
+    u_ref = np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])
+    assert f.update_vector(f.t_s, u_ref, u_ref, 0.01)
+    h = f.linearization()[0]
+    att, bq = f.index["att"], f.index["b_q"]
+    assert np.abs(h[:, att]).max() > 0.5
+    np.testing.assert_array_equal(h[:, bq], h[:, att])
+    g = _consider_filter("biased_quaternion", sig_bq)
+    g.propagate(0.01, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert g.update_vector(g.t_s, u_ref, u_ref, 0.01)
+    assert np.all(g.linearization()[0][:, g.index["b_q"]] == 0.0)
+
+
 @pytest.mark.parametrize("mode, keys, bad_key", [
     ("pipeline", {"attitude_source": "biased_quaternion"}, "mekf.filter.attitude_source"),
     ("paper", {"attitude_source": "vectors", "blocks": ["b_p", "b_g"]},

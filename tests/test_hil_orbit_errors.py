@@ -323,7 +323,65 @@ def test_orbit_scenario_is_three_orbits_with_eclipses_and_every_source_on():
     e = scn["errors"]
     assert all(e[name]["enabled"] for name in SOURCES)
     assert e["imu"]["grade"] == "icm20948" and any(e["lever_arm"]["imu_offset_m"])
-    assert "b_q" not in scn["mekf"]["filter"]["blocks"]
+    f = scn["mekf"]["filter"]
+    assert "b_q" not in f["blocks"] or "b_q" in f["consider"]  # never estimated (issue 20)
+
+
+def test_consider_sigma_follows_the_sources_and_the_orbit_field():
+    """The orbit scenario's consider b_q: its field magnitude is the harmonic RMS of the
+    WMM2025 field along the scenario's first orbit, and the sigma is the formula's over the
+    scenario's sources (so a changed source changes it, and no source leaves none)."""
+    from hil.world.sim import context
+
+    raw = copy.deepcopy(ORBIT_RAW)
+    raw["scenario"]["duration_s"] = 5600.0
+    scn = scenario_from_mapping(raw, "orbit-1")
+    tr = context(scn).truth
+    k = np.arange(0, len(tr.t_s), 200)  # every 10 s
+    rot = np.array([frames.ecef_to_gcrf_matrix(tr.jd_tt0 + tr.t_s[i] / 86400.0,
+                                               tr.jd_ut10 + tr.t_s[i] / 86400.0) for i in k])
+    r_ecef = np.einsum("kji,kj->ki", rot, tr.r_eci_m[k])
+    b = MagneticModel.load().field_ecef_batch(r_ecef, tr.year0)
+    harmonic = 1.0 / math.sqrt(np.mean(1.0 / np.sum(b * b, axis=1)))
+    assert abs(harmonic / scn["errors"]["consider"]["field_nt"] - 1.0) < 0.01
+    want = es.direction_bias_sigmas_rad(scn["errors"], harmonic)["attitude"]
+    assert abs(scn["mekf"]["initial_sigma"]["b_q_rad"] / want - 1.0) < 0.01
+    off = copy.deepcopy(raw)
+    for name in SOURCES:
+        off["errors"][name]["enabled"] = False
+    assert scenario_from_mapping(off, "off")["mekf"]["initial_sigma"]["b_q_rad"] == 0.0
+    raw["errors"]["sun_sensor"]["misalignment_sigma_rad"] *= 2.0
+    assert scenario_from_mapping(raw, "2x")["mekf"]["initial_sigma"]["b_q_rad"] > 1.3 * want
+
+
+def test_magnetometer_direction_bias_sigma_against_the_emulated_sensor():
+    """direction_bias_sigmas_rad's magnetometer part against the emulation itself: the
+    angle between the emulated calibrated reading (misalignment, residual hard and soft iron,
+    sunlit dipole; no white noise) and the true field, over many runs' draws and random field
+    directions of the stated magnitude, per tangent axis (RMS angle / sqrt 2)."""
+    scn = _orbit(only=("magnetometer", "dipole"))
+    field = 29700.0
+    rng = np.random.default_rng(3)
+    ang = []
+    for run in range(300):
+        src = _source(scn, run)
+        u = rng.standard_normal((40, 3))
+        h = field * u / np.linalg.norm(u, axis=1)[:, None]
+        m = src.magnetometer(np.full(40, 1e4), h, np.ones(40))  # sunlit, torquers off
+        c = np.sum(m * h, axis=1) / (np.linalg.norm(m, axis=1) * field)
+        ang.append(np.arccos(np.clip(c, -1.0, 1.0)))
+    per_axis = math.sqrt(np.mean(np.square(ang)) / 2.0)
+    want = es.direction_bias_sigmas_rad(scn["errors"], field)["magnetometer"]
+    assert abs(per_axis / want - 1.0) < 0.1, (per_axis, want)
+
+
+def test_consider_follows_needs_a_consider_b_q():
+    raw = copy.deepcopy(ORBIT_RAW)
+    raw["mekf"]["filter"]["consider"] = []
+    raw["mekf"]["filter"]["blocks"].remove("b_q")
+    with pytest.raises(ConfigError) as ei:
+        scenario_from_mapping(raw, "my-orbit.toml")
+    assert "errors.consider.filter_follows" in str(ei.value) and "my-orbit.toml" in str(ei.value)
 
 
 @pytest.mark.parametrize("table,key,value,fragment", [

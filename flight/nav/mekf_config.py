@@ -111,8 +111,10 @@ SCHEMA: dict[str, Any] = {
                 "bias, paper eq. 2, whose bias b_q the filter may estimate "
                 "('biased_quaternion'), or attitudes built from measured directions "
                 "(TRIAD from the magnetometer and the sun sensor, or direct vector "
-                "updates: 'vectors'), which have no such bias: b_q in blocks is then an "
-                "error (a state the measurements cannot tell from the attitude, issue 20)"),
+                "updates: 'vectors'), which have no estimable bias: an estimated b_q is "
+                "then an error (a state the measurements cannot tell from the attitude, "
+                "issue 20); a consider b_q (filter.consider) is the sensors' common "
+                "misalignment, in the quaternion and the vector updates alike"),
         "eclipse_attitude": Field(
             str, "none", check=one_of("none", "magnetometer"),
             doc="read by the measurement scheduler (flight/nav/attitude_schedule.py), not by the "
@@ -173,18 +175,22 @@ SCHEMA: dict[str, Any] = {
 def check_reduction(cfg: dict[str, Any], source: str) -> dict[str, Any]:
     """Cross-field checks of the layout keys of a validated config; returns it.
 
-    ``attitude_source = "vectors"`` excludes ``b_q``; a gyro bias random walk
+    ``attitude_source = "vectors"`` excludes an estimated ``b_q`` (a consider ``b_q``,
+    the direction sensors' common misalignment, is allowed); a gyro bias random walk
     needs ``b_g``; ``consider`` must name estimated blocks; added noise needs
     ``omitted = "process_noise"`` (else it would be silently unused), and
     ``"process_noise"`` needs some added noise and an omitted block.
     """
     f = cfg["filter"]
-    if f["attitude_source"] == "vectors" and "b_q" in f["blocks"]:
+    if (f["attitude_source"] == "vectors" and "b_q" in f["blocks"]
+            and "b_q" not in f["consider"]):
         raise ConfigError(source, "filter.blocks",
                           "b_q is estimated but filter.attitude_source = 'vectors': an "
-                          "attitude built from measured directions has no body-fixed bias, "
-                          "and b_q would only absorb attitude error; remove b_q from blocks "
-                          "or set attitude_source = 'biased_quaternion'")
+                          "attitude built from measured directions has no estimable "
+                          "body-fixed bias, and b_q would only absorb attitude error; remove "
+                          "b_q from blocks, carry it as a consider state (filter.consider, "
+                          "the sensors' misalignment) or set attitude_source = "
+                          "'biased_quaternion'")
     if (cfg["process_noise"]["gyro_bias_rad_s2_per_sqrt_hz"] > 0.0
             and "b_g" not in f["blocks"]):
         raise ConfigError(source, "process_noise.gyro_bias_rad_s2_per_sqrt_hz",

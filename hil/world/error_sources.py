@@ -73,6 +73,12 @@ IMU grade and bias instability (``[errors.imu]``)
     ``sigma^2 (tau/T)^2 (2T/tau - 3 + 4 e^(-T/tau) - e^(-2T/tau))``) (IEEE Std 952-1997 Annex C;
     El-Sheimy, Hou and Niu, IEEE Trans. Instrum. Meas. 57(1), 140, 2008), so
     the model's Allan floor is the datasheet's bias instability ``BI``.
+Consider state (``[errors.consider]``)
+    With ``filter_follows``, the filter's consider state ``b_q`` (in ``vectors`` mode the
+    direction sensors' common body-fixed misalignment, :mod:`flight.nav.mekf`) gets the
+    per-axis sigma of the constant and slowly varying direction errors above
+    (:func:`direction_bias_sigmas_rad`), which the white noise of the TRIAD and eclipse
+    updates cannot carry: a constant error is not averaged down by 1 Hz updates.
 Lever arm (``[errors.lever_arm]``)
     The IMU at ``imu_offset_m`` (body) from the centre of mass: its specific
     force is ``omega x (omega x l) + omega_dot x l`` (rigid body, free fall);
@@ -92,7 +98,8 @@ from flight.math import quat
 from flight.config import ConfigError, Field, in_range, non_negative, one_of, positive
 
 __all__ = ["SCHEMA", "WMM2025_SIGMA_NED_NT", "STORM_LEVELS", "IMU_GRADES", "R_EARTH_M",
-           "apply_imu_grade", "gauss_markov", "dipole_field_nt", "geomagnetic_axis_ecef",
+           "apply_imu_grade", "apply_direction_consider", "direction_bias_sigmas_rad",
+           "gauss_markov", "dipole_field_nt", "geomagnetic_axis_ecef",
            "EmulatedErrors", "any_enabled"]
 
 R_EARTH_M = 6378137.0
@@ -194,6 +201,14 @@ SCHEMA: dict[str, Any] = {
     "lever_arm": {
         "imu_offset_m": _vec3("m"),
     },
+    "consider": {
+        # the filter's consider state b_q (the direction sensors' common misalignment) sized
+        # from the sources above (direction_bias_sigmas_rad), like imu.filter_follows
+        "filter_follows": Field(bool, False),
+        "field_nt": Field(float, 29700.0, check=positive, unit="nT",
+                          doc="the field magnitude the nT errors are divided by: the "
+                              "harmonic RMS E[|B|^-2]^-1/2 along the orbit (WMM2025)"),
+    },
 }
 """Schema of ``[errors]`` (module docstring); every source off by default."""
 
@@ -231,6 +246,82 @@ def apply_imu_grade(scn: dict, source: str) -> None:
             {**scn["errors"], "imu": {"grade": "none"}}):
         raise ConfigError(source, "scenario.quaternion_mode",
                           "the magnetometer and sun-sensor error sources need 'pipeline'")
+
+
+def _per_axis_sq(mean, sigma: float) -> float:
+    """Mean square per axis of a configured vector plus a zero-mean normal draw of ``sigma``."""
+    m = np.asarray(mean, dtype=float)
+    return float(m @ m) / m.size + sigma * sigma
+
+
+def direction_bias_sigmas_rad(errors: dict, field_nt: float) -> dict[str, float]:
+    """Per-axis 1-sigma (rad) of the direction errors that stay (nearly) constant over the
+    filter's memory, which the white measurement noise of TRIAD and of the eclipse
+    magnetometer update does not cover: the size of the filter's consider state ``b_q``
+    (the direction sensors' common misalignment, docs/mekf.md "Attitude source").
+
+    ``errors``: a validated ``[errors]`` table (:data:`SCHEMA`); ``field_nt``: the field
+    magnitude the nT errors are divided by (the harmonic RMS ``E[|B|^-2]^-1/2`` along the
+    orbit). Each source enabled in ``errors`` adds its mean square per tangent axis, a
+    configured vector ``v`` plus a normal draw of ``sigma`` giving ``|v|^2 / k + sigma^2``
+    (``k`` its size; a fixed body vector seen at a random angle puts ``|v|^2 / 3`` on each
+    axis):
+
+    * magnetometer: misalignment ``phi``; soft-iron residual ``D`` (its tangential part
+      ``(I - b b^T) D b``, one element of D per axis); hard-iron residual ``/ |B|``; the
+      sunlit dipole's field ``/ |B|``; the field-model error (RMS of its N, E, D sigmas,
+      times ``scale``: correlated over ``correlation_time_s``, 300 s, so the 1 Hz updates
+      do not average it) and the ring current ``Dst`` ``/ |B|``;
+    * sun sensor: misalignment.
+
+    The attitude from the two (TRIAD, :mod:`flight.nav.triad`): the magnetometer, the more
+    precise direction, fixes the two axes across the field and the sun the one about it,
+    so per body axis, averaged over the three, ``sigma_q^2 = (2 sigma_m^2 + sigma_c^2) / 3``.
+    Left out: the geometric factor ``1 / sin(theta)`` of the axis about the field
+    (``theta`` the field-to-sun angle; ``E[1/sin^2] = 2.9`` along the orbit scenario), whose
+    error turns with the geometry along the orbit and is averaged by the filter; with it
+    the orbit scenario's NEES is conservative (docs/mekf.md). Returns ``{"magnetometer":
+    sigma_m, "sun_sensor": sigma_c, "attitude": sigma_q}``.
+    """
+    if not field_nt > 0.0:
+        raise ValueError("field_nt must be > 0 (nT)")
+    b2 = field_nt * field_nt
+    m2 = 0.0
+    m = errors["magnetometer"]
+    if m["enabled"]:
+        m2 += _per_axis_sq(m["misalignment_rad"], m["misalignment_sigma_rad"])
+        m2 += _per_axis_sq(m["soft_iron"], m["soft_iron_sigma"])
+        m2 += _per_axis_sq(m["hard_iron_nt"], m["hard_iron_sigma_nt"]) / b2
+    d = errors["dipole"]
+    if d["enabled"] and any(d["sunlit_dipole_am2"]):
+        m2 += _per_axis_sq(dipole_field_nt(d["sunlit_dipole_am2"], d["offset_m"]), 0.0) / b2
+    f = errors["field_model"]
+    if f["enabled"]:
+        m2 += float(np.mean(np.square(np.asarray(f["sigma_ned_nt"]) * f["scale"]))) / b2
+    x = errors["external_field"]
+    if x["enabled"]:
+        m2 += (STORM_LEVELS[x["level"]]["dst_nt"] * x["scale"]) ** 2 / 3.0 / b2
+    c = errors["sun_sensor"]
+    c2 = _per_axis_sq(c["misalignment_rad"], c["misalignment_sigma_rad"]) if c["enabled"] else 0.0
+    return {"magnetometer": math.sqrt(m2), "sun_sensor": math.sqrt(c2),
+            "attitude": math.sqrt((2.0 * m2 + c2) / 3.0)}
+
+
+def apply_direction_consider(scn: dict, source: str) -> None:
+    """With ``errors.consider.filter_follows``: the filter's ``initial_sigma.b_q_rad`` from
+    :func:`direction_bias_sigmas_rad` of the scenario's ``[errors]`` (b_q must be a consider
+    state of a filter whose attitudes are built from directions)."""
+    cfg = scn["errors"]["consider"]
+    if not cfg["filter_follows"]:
+        return
+    f = scn["mekf"]["filter"]
+    if "b_q" not in f["consider"] or f["attitude_source"] != "vectors":
+        raise ConfigError(source, "errors.consider.filter_follows",
+                          "sizes the consider state b_q of a filter on direction-built "
+                          "attitudes: needs mekf.filter.attitude_source = 'vectors' and b_q "
+                          "in mekf.filter.blocks and mekf.filter.consider")
+    scn["mekf"]["initial_sigma"]["b_q_rad"] = direction_bias_sigmas_rad(
+        scn["errors"], cfg["field_nt"])["attitude"]
 
 
 def gauss_markov(rng: np.random.Generator, n: int, dim: int, dt_s: float, sigma, tau_s: float

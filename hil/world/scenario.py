@@ -32,7 +32,7 @@ from flight.config import (ConfigError, Field, in_range, load, merge, non_negati
 from flight.nav.mekf_config import DEFAULT_PATH, check_reduction
 from flight.nav.mekf_config import SCHEMA as MEKF_SCHEMA
 from hil.world.error_sources import SCHEMA as ERRORS_SCHEMA
-from hil.world.error_sources import apply_imu_grade
+from hil.world.error_sources import apply_direction_consider, apply_imu_grade
 
 __all__ = ["SCHEMA", "SCENARIO_DIR", "load_scenario", "scenario_from_mapping", "resolve"]
 
@@ -136,6 +136,7 @@ def _finish(scn: dict[str, Any], source: str) -> dict[str, Any]:
             if v is None:
                 t[k] = scn["mekf"][table][k]
     apply_imu_grade(scn, source)
+    apply_direction_consider(scn, source)
     try:  # the reduced-order keys' cross checks, naming the scenario file and its key
         check_reduction(scn["mekf"], source)
     except ConfigError as exc:

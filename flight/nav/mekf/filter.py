@@ -408,6 +408,12 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
                           self._plausible_lim, float(self.q_gyro_bias), float(self.q_accel_bias),
                           self.index["b_g"].start if "b_g" in self.index else -1,
                           self.index["b_a"].start if "b_a" in self.index else -1)
+        # attitudes from directions with a b_q block (a consider state, mekf_config): b_q is
+        # the sensors' common misalignment and rotates the direction measurements too
+        # (update_vector): views of the 2-row Jacobian's b_q and attitude columns
+        self._h1_vec_bq = ((self._h[1][:, self.index["b_q"]], self._h[1][:, self.index["att"]])
+                           if "b_q" in self.index and fcfg["attitude_source"] == "vectors"
+                           else None)
         self._step_flags = (_WS_COV | (_WS_ACC if self.accumulate else 0)
                             | (_WS_RATE if self.rate_tau_s > 0.0 else 0))
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 from flight.nav.mekf.layout import Meas, Reject
 from flight.nav.mekf.checks import _float, _floats3
@@ -23,6 +25,12 @@ class VectorModel:
         vectors ``e1, e2`` orthogonal to the prediction ``h = A u_ref``, so the
         2-row innovation is ``E u_body`` and ``H = E [h x]`` on dalpha
         (``A_true u = A u + [(A u) x] dalpha``). Inputs are normalised here.
+
+        With ``attitude_source = "vectors"`` and a ``b_q`` block (then a consider state,
+        :mod:`flight.nav.mekf_config`), ``b_q`` is the direction sensors' common body-fixed
+        misalignment: the measured direction is ``A(q(b_q)) A_true u``, so ``H_b_q = H_dalpha``,
+        the same rotation the TRIAD quaternion carries (:meth:`update_quaternion`, ``H_b_q = I``
+        at ``b_q = 0``).
         """
         if type(t_s) is not float:
             t_s = _float(t_s)
@@ -40,6 +48,8 @@ class VectorModel:
         if self._acc_pending:
             self._flush()
         u0, u1, u2 = self._be.vector_model(self, b0, b1, b2, r0, r1, r2, nb, nr, sigma_rad)
+        if self._h1_vec_bq is not None:  # the sensors' common misalignment b_q (consider)
+            np.copyto(*self._h1_vec_bq)
         if not self._vector_in_front(u0, u1, u2):
             return False
         return self._fuse(Meas.VECTOR, 2, t_s)
