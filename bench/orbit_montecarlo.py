@@ -28,6 +28,21 @@ from hil.world.scenario import load_scenario, resolve, scenario_from_mapping  # 
 from hil.world.sim import context, simulate  # noqa: E402
 
 
+def scenario_with(name: str, overrides: list[str]) -> dict:
+    """The scenario ``name`` with ``TABLE.KEY=TOML`` overrides applied, validated."""
+    if not overrides:
+        return load_scenario(name)
+    raw = tomllib.loads(resolve(name).read_text(encoding="utf-8"))
+    for item in overrides:
+        key, value = item.split("=", 1)
+        *path, last = key.split(".")
+        d = raw
+        for p in path:
+            d = d.setdefault(p, {})
+        d[last] = tomllib.loads(f"v = {value}")["v"]
+    return scenario_from_mapping(raw, f"{name} with {overrides}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="orbit")
@@ -37,17 +52,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=TOML",
                     help="override a scenario key, e.g. errors.sun_sensor.albedo=0.0")
     a = ap.parse_args()
-    scn = load_scenario(a.scenario)
-    if a.set:
-        raw = tomllib.loads(resolve(a.scenario).read_text(encoding="utf-8"))
-        for item in a.set:
-            key, value = item.split("=", 1)
-            *path, last = key.split(".")
-            d = raw
-            for p in path:
-                d = d.setdefault(p, {})
-            d[last] = tomllib.loads(f"v = {value}")["v"]
-        scn = scenario_from_mapping(raw, f"{a.scenario} with {a.set}")
+    scn = scenario_with(a.scenario, a.set)
     t0 = time.perf_counter()
     context(scn)
     t_ctx = time.perf_counter() - t0
@@ -76,6 +81,9 @@ def main() -> None:
         "baseline_context_s": round(t_ctx, 2), "baseline_single_run_s": round(t_run, 2),
         "attitude_rms_deg": o["attitude_rms_deg"], "runs_lost": o["runs_lost"],
         "nees_fraction_inside_95": o["nees"]["fraction_of_epochs_inside"],
+        "attitude_nees_mean": {k: o["nees_by_block"]["attitude"][k]["mean"]
+                               for k in ("sunlight", "eclipse")},
+        "reinitializations_total": o["reinitializations"]["total"],
     }))
 
 

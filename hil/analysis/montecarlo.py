@@ -17,18 +17,20 @@ Statistics (:func:`summarize`), per output epoch and at the final time:
   ``chi2.ppf([0.025, 0.975], 9 R) / R`` (Bar-Shalom, Li and Kirubarajan,
   *Estimation with Applications to Tracking and Navigation*, 2001, sec.
   5.4.2); reported: the fraction of epochs inside it;
-* fraction of samples (runs x epochs) with ``|e| <= 3 sigma`` per axis.
+* fraction of samples (runs x epochs) with ``|e| <= 3 sigma`` per axis;
+* the filter's re-initialisations per run and in total (:func:`reinitializations`).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MonteCarlo", "run_one", "run_monte_carlo", "summarize", "write_monte_carlo"]
+__all__ = ["MonteCarlo", "run_one", "run_monte_carlo", "reinitializations", "summarize",
+           "write_monte_carlo"]
 
 
 @dataclass
@@ -40,6 +42,17 @@ class MonteCarlo:
     error: np.ndarray  # (R, M, 9)
     cov: np.ndarray  # (R, M, 9, 9)
     errors: list  # drawn random constants per run
+    counts: list = field(default_factory=list)  # per run: hil.world.sim.RunResult.counts
+
+
+def reinitializations(mc: MonteCarlo) -> dict:
+    """The filter's re-initialisations per run and in total (acceptance: none), with its
+    divergence declarations and gate-caused restarts (``Mekf.counters``)."""
+    keys = ("reinitializations", "divergences", "gate_reinits")
+    per = {k: [int(c.get("filter", {}).get(k, 0)) for c in mc.counts] for k in keys}
+    return {"per_run": per["reinitializations"], "total": sum(per["reinitializations"]),
+            "divergences_total": sum(per["divergences"]),
+            "gate_reinits_total": sum(per["gate_reinits"]), "runs": len(mc.counts)}
 
 
 def run_one(scn: dict, seed: int, run_index: int) -> tuple:
@@ -47,7 +60,7 @@ def run_one(scn: dict, seed: int, run_index: int) -> tuple:
     from hil.world.sim import simulate
 
     r = simulate(scn, run_index, seed=seed)
-    return run_index, r.t_s, r.error, r.cov, r.errors
+    return run_index, r.t_s, r.error, r.cov, r.errors, r.counts
 
 
 def _progress(total: int, enabled: bool):
@@ -92,7 +105,7 @@ def run_monte_carlo(scn: dict, runs: int, seed: int, workers: int | None = None,
     bar.close()
     out.sort(key=lambda r: r[0])
     return MonteCarlo(seed, out[0][1], np.stack([r[2] for r in out]),
-                      np.stack([r[3] for r in out]), [r[4] for r in out])
+                      np.stack([r[3] for r in out]), [r[4] for r in out], [r[5] for r in out])
 
 
 def _axes(x: np.ndarray) -> dict:
@@ -124,6 +137,7 @@ def summarize(mc: MonteCarlo) -> dict:
     ratio = rms[-1] / mean_sig[-1]
     return {
         "runs": r, "seed": mc.seed, "time_s": float(mc.t_s[-1]),
+        "reinitializations": reinitializations(mc),
         "final": {"rms_error": _axes(rms[-1]), "mean_sigma": _axes(mean_sig[-1]),
                   "rms_over_sigma": _blocks(ratio),
                   "nees_mean": float(nees_mean[-1])},

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["illumination_at", "orbit_summary", "plot_attitude", "GROUPS", "source_budget",
+__all__ = ["illumination_at", "nees_by_block", "orbit_summary", "plot_attitude", "GROUPS", "source_budget",
            "sensitivity_sweep", "FIELD_VARIANTS", "GRADE_VARIANTS", "write_orbit_report"]
 
 GROUPS: dict[str, tuple[list[str], dict]] = {
@@ -75,6 +75,40 @@ def illumination_at(scn: dict, t_s: np.ndarray) -> np.ndarray:
         tr.jd_tt0 + tr.t_s[i] / 86400.0)), 0.0) for i in k])
 
 
+def nees_by_block(mc, lit: np.ndarray, after_s: float = 60.0) -> dict:
+    """NEES of position, velocity and attitude separately (3 dof each) and of all 9, averaged
+    over the R runs per epoch, in sunlight, eclipse and overall after ``after_s``.
+
+    The run-averaged NEES ``(1/R) sum_r e_r^T P_r^-1 e_r`` of a consistent filter is
+    chi-square with ``dof R`` degrees of freedom over R, so its two-sided 95 % interval is
+    ``chi2.ppf([0.025, 0.975], dof R) / R`` (Bar-Shalom, Li and Kirubarajan 2001, sec. 5.4.2),
+    the interval :func:`hil.analysis.montecarlo.summarize` uses for the 9 states. Per block:
+    the mean over the epochs (``dof`` when consistent; above: overconfident), the fraction of
+    epochs inside, above and below the interval.
+    """
+    from scipy.stats import chi2
+
+    r = mc.error.shape[0]
+    after = mc.t_s > after_s
+    sets = {"overall": after, "sunlight": after & (lit >= 0.5), "eclipse": after & (lit < 0.5)}
+    out: dict = {}
+    for name, sl in (("position", slice(0, 3)), ("velocity", slice(3, 6)),
+                     ("attitude", slice(6, 9)), ("all9", slice(0, 9))):
+        e = mc.error[..., sl]
+        p = mc.cov[..., sl, sl]
+        nees = np.einsum("rmi,rmi->rm", e, np.linalg.solve(p, e[..., None])[..., 0]).mean(axis=0)
+        dof = e.shape[-1]
+        lo, hi = (float(x) for x in chi2.ppf([0.025, 0.975], dof * r) / r)
+        blk = {"dof": dof, "interval_95": [lo, hi]}
+        for s_name, m in sets.items():
+            v = nees[m]
+            blk[s_name] = ({"mean": float(v.mean()), "inside": float(((v >= lo) & (v <= hi)).mean()),
+                            "above": float((v > hi).mean()), "below": float((v < lo).mean())}
+                           if v.size else None)
+        out[name] = blk
+    return out
+
+
 def _rms(x: np.ndarray) -> list:
     return np.sqrt(np.mean(x ** 2, axis=tuple(range(x.ndim - 1)))).tolist() if x.size else []
 
@@ -117,6 +151,8 @@ def orbit_summary(mc, scn: dict, epochs_s=None, lost_deg: float = 30.0) -> dict:
         "attitude_max_abs_deg": float(np.abs(att).max()),
         "runs_lost": int(lost.sum()), "lost_threshold_deg": lost_deg,
         "nees": base["nees"],
+        "nees_by_block": nees_by_block(mc, lit),
+        "reinitializations": base["reinitializations"],
         "fraction_inside_3sigma": base["fraction_inside_3sigma"],
         "at_epochs": at,
         "position_rms_m_final": base["final"]["rms_error"]["position_m"],
@@ -200,6 +236,31 @@ def sensitivity_sweep(raw: dict, variants: dict, runs: int, seed: int,
                             seed, workers) for name, ov in variants.items()}
 
 
+def _reinit_text(summary: dict) -> str:
+    ri = summary.get("reinitializations")
+    if not ri:
+        return "not recorded"
+    return (f"{ri['total']} in total (per run {ri['per_run']}; divergences "
+            f"{ri['divergences_total']}, gate restarts {ri['gate_reinits_total']})")
+
+
+def _nees_block_lines(summary: dict) -> list[str]:
+    nb = summary.get("nees_by_block")
+    if not nb:
+        return []
+    md = ["NEES by block, averaged over the runs (mean over the epochs after 60 s, of `dof` "
+          "when consistent; fraction of epochs inside the 95 % interval of the averaging):", "",
+          "| block | dof | interval | overall mean | inside | sunlight mean | eclipse mean |",
+          "|---|---|---|---|---|---|---|"]
+    for name, b in nb.items():
+        o, s, e = b["overall"], b["sunlight"], b["eclipse"]
+        md.append(f"| {name} | {b['dof']} | {b['interval_95'][0]:.2f}..{b['interval_95'][1]:.2f}"
+                  f" | {o['mean']:.2f} | {o['inside']:.2f} | "
+                  f"{'-' if s is None else round(s['mean'], 2)} | "
+                  f"{'-' if e is None else round(e['mean'], 2)} |")
+    return md + [""]
+
+
 def _table(res: dict, title: str) -> list[str]:
     md = [f"### {title}", "", "| case | runs lost | RMS overall (deg, x y z) | RMS sunlight | "
           "RMS eclipse | NEES epochs inside 95 % |", "|---|---|---|---|---|---|"]
@@ -231,13 +292,15 @@ def write_orbit_report(out: Path, summary: dict, budget: dict | None = None,
           f"{a['sunlight']}, eclipse {a['eclipse']}; largest error "
           f"{summary['attitude_max_abs_deg']:.3g} deg; runs lost (> "
           f"{summary['lost_threshold_deg']:g} deg) {summary['runs_lost']}; NEES inside its "
-          f"95 % interval at {summary['nees']['fraction_of_epochs_inside']:.0%} of the epochs.",
+          f"95 % interval at {summary['nees']['fraction_of_epochs_inside']:.0%} of the epochs; "
+          f"filter re-initialisations {_reinit_text(summary)}.",
           "", "| epoch (s) | sunlit | attitude RMS (deg) | mean sigma (deg) |", "|---|---|---|---|"]
     md += [f"| {e['t_s']:g} | {'yes' if e['sunlit'] else 'no'} | "
            f"{' '.join(f'{x:.3g}' for x in e['attitude_rms_deg'])} | "
            f"{' '.join(f'{x:.3g}' for x in e['attitude_mean_sigma_deg'])} |"
            for e in summary["at_epochs"]]
     md.append("")
+    md += _nees_block_lines(summary)
     if budget:
         md += _table(budget, "Error budget by group (each added alone to the IMU baseline)")
         md += ["RMS at the stated epochs per group: orbit.json `budget.<group>.at_epochs`.", ""]

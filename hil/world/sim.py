@@ -185,5 +185,6 @@ def simulate(scn: dict, run_index: int, seed: int | None = None, ctx: Context | 
                          "vector_rejected": sched.vector_rejected}
     counts["quaternion_rejected_s"] = q_rejected
     counts["status"] = int(f.status)
+    counts["filter"] = dict(f.counters)  # reinitializations, divergences, ... (Mekf.counters)
     counts["pipeline_status"] = np.bincount(meas.q_status, minlength=13).tolist()
     return RunResult(run_index, truth.t_s[out_k].copy(), err, cov, dict(errors.values), counts)
