@@ -101,3 +101,27 @@ def test_campaign_fraction_across_seeds():
     fractions = [summarize(run_monte_carlo(scn, 100, seed=k, workers=2, progress=False))
                  ["nees"]["fraction_of_epochs_inside"] for k in range(1, 11)]
     assert np.mean(fractions) >= 0.95 and min(fractions) >= 0.90, fractions
+
+
+def test_reinitializations_are_counted_per_run_and_in_total():
+    """The campaign output counts the filter's re-initialisations (issue 20 acceptance: none):
+    none in a nominal run; a run whose filter is commanded to restart once shows one."""
+    from hil.analysis.montecarlo import MonteCarlo, reinitializations
+    from hil.world.sim import simulate
+    from flight.nav.mekf import Mekf
+
+    class RestartOnce(Mekf):
+        def update_gps_position(self, t_s, r_ecef_m, sigma_m=None):
+            if 2.0 <= t_s and not self.counters["reinit_requests"]:
+                self.request_reinit()
+            return super().update_gps_position(t_s, r_ecef_m, sigma_m)
+
+    scn = _scn(4.0)
+    nominal = simulate(scn, 0)
+    restarted = simulate(scn, 1, mekf_cls=RestartOnce)
+    mc = MonteCarlo(5, nominal.t_s, np.stack([nominal.error, restarted.error]),
+                    np.stack([nominal.cov, restarted.cov]), [], [nominal.counts, restarted.counts])
+    ri = reinitializations(mc)
+    assert ri["per_run"] == [0, 1] and ri["total"] == 1 and ri["runs"] == 2
+    s = summarize(run_monte_carlo(scn, 2, seed=5, workers=1, progress=False))
+    assert s["reinitializations"]["per_run"] == [0, 0] and s["reinitializations"]["total"] == 0
