@@ -46,6 +46,17 @@ times with this thread's CPU time (``time.thread_time_ns``), which a loaded mach
 distorts far less than the wall clock (preemption is left out; cache and
 frequency effects are not); each timer costs ~0.5 us (a system call), so this
 profile is slower than the timed runs by ~0.5 us per timed call.
+
+``--callgrind`` (instead of the timed runs): the App's load-independent cost, in
+instructions per frame, under ``valgrind --tool=callgrind`` (this script runs itself
+under it). After ``--cg-warm-s`` simulated seconds (the filter converged), ``--cg-frames``
+frames are counted with collection on only inside ``exe.step`` and off inside the
+world's ``advance_to`` (C trampolines compiled at run time name the regions; callgrind's
+``--toggle-collect``), so ``app_instr_per_frame`` is what the OBC runs: the executive, every
+task, the guard. Then as many frames again with a trampoline around each task and each
+part the profile names (``instr_per_frame``, inclusive, less the trampoline's own cost
+measured on an empty callback: ``tramp_instr_per_call``). No soak checks run. Needs
+valgrind and a C compiler.
 """
 
 from __future__ import annotations
@@ -233,6 +244,179 @@ def _median_split(splits: list[dict]) -> dict:
     return out
 
 
+_CG_PARTS = 40  # trampolines for the per-part counts
+_CG_TOGGLES = ("hs_cg_frame_a", "hs_cg_frame_b", "hs_cg_world", "hs_cg_cal")
+
+
+def _cg_library(d: Path) -> Path:
+    """Compile the trampolines, a CPython extension module ``_cg_tramp`` in ``d``: each
+    ``name(fn, *args)`` returns ``fn(*args)`` from a C function of that name, for the
+    regions callgrind toggles collection on (``_CG_TOGGLES``) and ``hs_cg_<k>`` per
+    profiled part (their inclusive counts)."""
+    import subprocess
+    import sysconfig
+
+    names = list(_CG_TOGGLES) + ["hs_cg_empty"] + [f"hs_cg_{k}" for k in range(_CG_PARTS)]
+    body = "".join(
+        f"__attribute__((noinline)) PyObject *{n}(PyObject *s, PyObject *const *a, Py_ssize_t n)"
+        f" {{ PyObject *r = PyObject_Vectorcall(a[0], a + 1, n - 1, NULL);"
+        f" __asm__ volatile(\"\"); return r; }}\n" for n in names)
+    table = "".join(f'{{"{n}", (PyCFunction)(void (*)(void)){n}, METH_FASTCALL, NULL}},\n'
+                    for n in names)
+    src = d / "_cg_tramp.c"
+    src.write_text('#define PY_SSIZE_T_CLEAN\n#include <Python.h>\n' + body
+                   + "static PyMethodDef m[] = {\n" + table + "{NULL, NULL, 0, NULL}};\n"
+                   "static struct PyModuleDef md = {PyModuleDef_HEAD_INIT, \"_cg_tramp\", NULL,"
+                   " -1, m};\nPyMODINIT_FUNC PyInit__cg_tramp(void) { return PyModule_Create(&md); }\n")
+    lib = d / ("_cg_tramp" + sysconfig.get_config_var("EXT_SUFFIX"))
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    subprocess.run([cc, "-O1", "-fno-optimize-sibling-calls", "-shared", "-fPIC",
+                    "-I", sysconfig.get_paths()["include"], "-o", str(lib), str(src)], check=True)
+    return lib
+
+
+class _CgWrap:
+    """Calls of Python callables through named C trampolines (the child's side)."""
+
+    def __init__(self, lib: Path) -> None:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("_cg_tramp", lib)
+        self.lib = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(self.lib)
+        self.names: dict[int, str] = {}
+        self.calls: dict[int, int] = {}
+
+    def through(self, tramp: str, fn):
+        """``fn`` called through trampoline ``tramp`` (positional arguments and result kept)."""
+        t = getattr(self.lib, tramp)
+
+        def call(*a):
+            return t(fn, *a)
+        return call
+
+    def part(self, name: str, fn):
+        k = len(self.names)
+        if k >= _CG_PARTS:
+            raise RuntimeError("more profiled parts than trampolines")
+        self.names[k] = name
+        self.calls[k] = 0
+        t = getattr(self.lib, f"hs_cg_{k}")
+        calls = self.calls
+
+        def run(*a):
+            calls[k] += 1
+            return t(fn, *a)
+        return run
+
+
+def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
+    """Under callgrind: the App warmed up, then counted frames (see the module docstring)."""
+    from hil.faults.common import build_app
+    from hil.loop.emulation import StreamingOrbitWorld
+    from hil.world.scenario import load_scenario
+
+    from flight.fsw.param_guard import ParamGuard
+
+    w = _CgWrap(lib)
+    scn = load_scenario("paper")
+    sim_s = warm_s + 2.0 * frames / 100.0 + 2.0
+    with tempfile.TemporaryDirectory() as d:
+        app, world, link, _key = build_app(scn, sim_s, Path(d), run_index=3,
+                                           world_cls=StreamingOrbitWorld)
+        link.keep = False
+        exe = app.exe
+        hz = app.cfg["executive"]["frame_rate_hz"]
+        exe.start(app.clock.now_ns())
+        for _ in range(int(round(warm_s * hz))):
+            exe.step()
+        world.advance_to = w.through("hs_cg_world", world.advance_to)
+        step_a = w.through("hs_cg_frame_a", exe.step)
+        for _ in range(frames):
+            step_a()
+        # the breakdown: every task and the parts inside them, each through a trampoline
+        for t in exe.tasks:
+            t.fn = w.part(t.name, t.fn)
+        for attr in ("verify", "check", "time_plausible", "invariants", "rate_plausible", "seal",
+                     "unit_quaternion", "motion_begin", "motion_plausible"):
+            setattr(ParamGuard, attr, w.part(f"guard.{attr}", getattr(ParamGuard, attr)))
+        if app._app_seal is not None:
+            for attr in ("verify", "seal"):
+                setattr(app._app_seal, attr, w.part(f"app_seal.{attr}",
+                                                    getattr(app._app_seal, attr)))
+        mk = app.mekf
+        for attr in ("propagate",):
+            setattr(mk, attr, w.part(f"mekf.{attr}", getattr(mk, attr)))
+        exe._check_integrity = w.part("executive.integrity_check", exe._check_integrity)
+        app.imu.read = w.part("imu.driver_read", app.imu.read)
+        step_b = w.through("hs_cg_frame_b", exe.step)
+        for _ in range(frames):
+            step_b()
+        empty = w.through("hs_cg_empty", lambda: None)
+
+        def calibrate():
+            for _ in range(1000):
+                empty()
+        w.through("hs_cg_cal", calibrate)()
+        bad = app.counters["upsets_detected"]
+        app.shutdown()
+    out.write_text(json.dumps({"names": w.names, "calls": w.calls, "frames": frames,
+                               "upsets_detected": bad}))
+
+
+def _cg_inclusive(cg_out: Path) -> dict[str, int]:
+    """Inclusive instruction counts of the trampolines (``callgrind_annotate --inclusive``)."""
+    import re
+    import subprocess
+
+    txt = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100",
+                          str(cg_out)], check=True, capture_output=True, text=True).stdout
+    out: dict[str, int] = {}
+    for line in txt.splitlines():
+        m = re.match(r"\s*([\d,]+)\s.*?\b(hs_cg_\w+)\b", line)
+        if m:
+            out[m.group(2)] = max(out.get(m.group(2), 0), int(m.group(1).replace(",", "")))
+    return out
+
+
+def callgrind(warm_s: float, frames: int) -> dict:
+    """Run this script's child under callgrind; instructions per frame (one JSON)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("valgrind") is None:
+        raise SystemExit("--callgrind needs valgrind")
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        lib = _cg_library(d)
+        res, cg = d / "child.json", d / "callgrind.out"
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
+               *(f"--toggle-collect={n}" for n in _CG_TOGGLES),
+               sys.executable, str(Path(__file__).resolve()), "--_cg-child", str(lib),
+               str(warm_s), str(frames), str(res)]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       env={**os.environ, "PYTHONHASHSEED": "0"})
+        child = json.loads(res.read_text())
+        inc = _cg_inclusive(cg)
+    tramp = inc.get("hs_cg_empty", 0) / 1000.0
+    n = child["frames"]
+    parts = {}
+    for k, name in child["names"].items():
+        c = child["calls"][k]
+        if c:
+            parts[name] = round((inc.get(f"hs_cg_{k}", 0) - tramp * c) / n)
+    return {"bench": "app_loop --callgrind", "warm_s": warm_s, "frames": n,
+            "app_instr_per_frame": round(inc.get("hs_cg_frame_a", 0) / n),
+            "instrumented_frame_instr": round(inc.get("hs_cg_frame_b", 0) / n),
+            "tramp_instr_per_call": round(tramp),
+            "calls_per_frame": {child["names"][k]: round(c / n, 3)
+                                for k, c in child["calls"].items()},
+            "instr_per_frame": dict(sorted(parts.items(), key=lambda kv: -kv[1])),
+            "upsets_detected": child["upsets_detected"],
+            "load_avg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-s", type=float, default=300.0, help="simulated seconds per run")
@@ -240,7 +424,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-split", action="store_true", help="skip the per-task split runs")
     ap.add_argument("--split-clock", choices=("cpu", "wall"), default="cpu",
                     help="the split's timers: thread CPU time (default) or wall time")
+    ap.add_argument("--callgrind", action="store_true",
+                    help="instructions per frame under valgrind instead of the timed runs")
+    ap.add_argument("--cg-warm-s", type=float, default=40.0)
+    ap.add_argument("--cg-frames", type=int, default=1000)
+    ap.add_argument("--_cg-child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args._cg_child:
+        lib, warm, frames, res = args._cg_child
+        _cg_child(Path(lib), float(warm), int(frames), Path(res))
+        return {}
+    if args.callgrind:
+        return callgrind(args.cg_warm_s, args.cg_frames)
     from hil.world.scenario import load_scenario
 
     scn = load_scenario("paper")
@@ -289,4 +484,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    _out = main()
+    if _out:
+        print(json.dumps(_out))

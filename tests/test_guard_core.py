@@ -171,3 +171,173 @@ def test_guard_detects_the_same_upsets_on_both_paths(monkeypatch, compiled):
             assert bool(bad & (Upset.ASYMMETRIC | Upset.NON_FINITE)) == (want != 0)
         u[k] ^= np.uint64(1) << np.uint64(bit)
         assert g.invariants() == 0
+
+
+# ------------------------------------------- one call per seal (issue 25): C against struct/zlib
+
+def test_crc32c_many_is_the_crc_of_the_concatenation():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        parts = [rng.integers(0, 256, int(rng.integers(0, 200)), dtype=np.uint8).tobytes()
+                 for _ in range(int(rng.integers(1, 8)))]
+        start = int(rng.integers(2**32))
+        want = crc32c_bitwise(b"".join(parts), start)  # the definition, on one buffer
+        assert gc.crc32c_many(tuple(parts), start) == want
+        assert gc.crc32c_many(tuple(np.frombuffer(p, np.uint8) for p in parts), start) == want
+    assert gc.crc32c_many(()) == 0
+    with pytest.raises(TypeError):
+        gc.crc32c_many([b"a list"])
+    with pytest.raises((ValueError, BufferError)):
+        gc.crc32c_many((np.zeros((6, 6))[::2, ::2],))  # not contiguous
+
+
+class _Obj:
+    def __init__(self):
+        self.t = 12.5
+        self.k = 7
+        self.flag = True
+
+
+class _Deep:
+    def __init__(self):
+        self.inner = _Obj()
+        self.x = -0.0
+
+
+def _flip_float(v: float, bit: int) -> float:
+    return float(np.array([v]).view(np.uint64)[0:1].__ixor__(np.uint64(1) << np.uint64(bit))
+                 .view(np.float64)[0])
+
+
+@settings(max_examples=80, deadline=None)
+@given(t=st.floats(allow_nan=True, allow_infinity=True), k=st.integers(-2**63, 2**63 - 1),
+       flag=st.booleans(), x=st.floats(allow_nan=False))
+def test_pack_scalars_packs_the_bytes_struct_packs(t, k, flag, x):
+    import struct
+
+    o = _Deep()
+    o.inner.t, o.inner.k, o.inner.flag, o.x = t, k, flag, x
+    paths = (("inner", "t"), ("inner", "k"), ("inner", "flag"), ("x",))
+    buf = bytearray(25)
+    gc.pack_scalars(o, paths, b"dq?d", buf)
+    assert bytes(buf) == struct.pack("=dq?d", t, k, flag, x)
+    o.inner.flag = 5  # '?' packs any value's truth, as struct does
+    o.x = np.float64(2.5)
+    gc.pack_scalars(o, paths, b"dq?d", buf)
+    assert bytes(buf) == struct.pack("=dq?d", t, k, 5, np.float64(2.5))
+
+
+@pytest.mark.parametrize("value,kind,exc", [(2.5, b"q", TypeError), (1 << 64, b"q", OverflowError),
+                                            ("s", b"d", TypeError), (None, b"d", TypeError),
+                                            (1 << 1100, b"d", OverflowError)])
+def test_pack_scalars_raises_where_struct_raises(value, kind, exc):
+    import struct
+
+    o = _Obj()
+    o.t = value
+    with pytest.raises((struct.error, TypeError, OverflowError)):
+        struct.pack("=" + kind.decode(), value)  # the reference fails too
+    with pytest.raises(exc):
+        gc.pack_scalars(o, (("t",),), kind, bytearray(8))
+
+
+def test_pack_scalars_rejects_misuse():
+    o = _Obj()
+    with pytest.raises(ValueError):
+        gc.pack_scalars(o, (("t",),), b"d", bytearray(7))  # not the size the kinds need
+    with pytest.raises(ValueError):
+        gc.pack_scalars(o, (("t",),), b"x", bytearray(8))
+    with pytest.raises(ValueError):
+        gc.pack_scalars(o, (("t",), ("k",)), b"d", bytearray(8))
+    with pytest.raises(AttributeError):
+        gc.pack_scalars(o, (("missing",),), b"d", bytearray(8))
+    with pytest.raises((TypeError, BufferError)):
+        gc.pack_scalars(o, (("t",),), b"d", b"readonly")
+
+
+def _seal_outcome(compiled: bool, setup, names, hit) -> tuple:
+    from flight.fsw.param_guard import ScalarSeal
+
+    o = setup()
+    s = ScalarSeal(o, names, compiled=compiled)
+    s.seal()
+    hit(o, s)
+    r = s.verify()
+    return r, s.last_damaged, tuple(repr(getattr(o.inner, a)) for a in ("t", "k", "flag")), \
+        repr(o.x), s.verify()
+
+
+def test_scalar_seal_decisions_are_the_same_on_both_packers_on_random_flips():
+    rng = np.random.default_rng(25)
+    names = ("inner.t", "inner.k", "inner.flag", "x")
+    seen = set()
+    for _ in range(300):
+        what = int(rng.integers(4))
+        bit = int(rng.integers(64))
+        where = int(rng.integers(25))
+        byte_bit = int(rng.integers(8))
+
+        def hit(o, s, what=what, bit=bit, where=where, byte_bit=byte_bit):
+            if what == 0:  # a live float
+                o.inner.t = _flip_float(o.inner.t, bit)
+            elif what == 1:  # a live int (a flip into bit 63 stays in 64 bits)
+                o.inner.k ^= 1 << min(bit, 62)
+            elif what == 2:  # the sealed copy
+                s._sealed[where] ^= 1 << byte_bit
+            else:  # both
+                o.x = _flip_float(o.x, bit)
+                s._sealed[where] ^= 1 << byte_bit
+
+        c = _seal_outcome(True, _Deep, names, hit)
+        f = _seal_outcome(False, _Deep, names, hit)
+        assert c == f
+        seen.add(c[0])
+    assert seen == {1, 2, 3}  # every finding exercised (any flip changes the packed bytes)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_guard_seal_and_parameter_crc_decisions_are_the_same_on_both_paths(seed):
+    """The compiled guard (one CRC-32C call over the state, scalars packed in C, the
+    parameter CRC in one call) and the zlib/struct reference on the same random flips of
+    the filter's state, covariance, working arrays, steering scalars and parameters."""
+    rng = np.random.default_rng(seed)
+    mk = _filter()
+    gcomp, gref = ParamGuard(mk), ParamGuard(mk, compiled=False)
+    assert gcomp._compiled and not gref._compiled
+    arrays = [mk._xs, mk.q, mk.P] + [getattr(mk, a) for a in param_guard.FILTER_ARRAYS]
+    params = [mk.P0_diag, mk.lever_arm_body_m]
+    for _ in range(60):
+        kind = int(rng.integers(4))
+        if kind == 0:  # state, covariance, working array
+            a = arrays[int(rng.integers(len(arrays)))]
+            u = a.reshape(-1).view(np.uint64)
+            k, bit = int(rng.integers(u.size)), np.uint64(int(rng.integers(64)))
+        elif kind == 1:  # a parameter array
+            a = params[int(rng.integers(len(params)))]
+            u = a.reshape(-1).view(np.uint64)
+            k, bit = int(rng.integers(u.size)), np.uint64(int(rng.integers(64)))
+        name = param_guard.FILTER_SCALARS[int(rng.integers(len(param_guard.FILTER_SCALARS)))]
+        pname = param_guard.PARAM_SCALARS[int(rng.integers(len(param_guard.PARAM_SCALARS)))]
+        out = []
+        for g in (gcomp, gref):
+            g.seal()
+            assert g.verify() == 0 and g.check() == 0
+            before = getattr(mk, name), getattr(mk, pname)
+            if kind in (0, 1):
+                u[k] ^= np.uint64(1) << bit
+            elif kind == 2:  # a steering scalar
+                v = getattr(mk, name)
+                setattr(mk, name, (not v) if type(v) is bool else
+                        (v ^ 4) if type(v) is int else _flip_float(v, int(rng.integers(64))))
+            else:  # a scalar parameter
+                setattr(mk, pname, _flip_float(getattr(mk, pname), 40))
+            out.append((g.verify(), g.check(), getattr(mk, name) == before[0]
+                        or getattr(mk, name) != getattr(mk, name)))
+            if kind in (0, 1):
+                u[k] ^= np.uint64(1) << bit
+            setattr(mk, name, before[0])
+            setattr(mk, pname, before[1])
+        assert out[0] == out[1]
+        if kind in (0, 1):
+            assert out[0][:2] == ((int(Upset.STATE_SEAL), 0) if kind == 0
+                                  else (0, int(Upset.PARAM_CRC)))

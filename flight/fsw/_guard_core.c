@@ -20,6 +20,21 @@
  *     The same on the table path always (to test the two against each other).
  * hardware() -> bool
  *     Whether crc32c uses the CPU instruction.
+ * crc32c_many(buffers, crc=0) -> int
+ *     crc32c over the buffers of a tuple in order, continuing from ``crc``: the
+ *     value of ``crc32c(b_n, ... crc32c(b_1, crc32c(b_0, crc)))`` in one call (the
+ *     state seal: state, quaternion, covariance and working arrays; the parameter
+ *     CRC: the packed scalars and the parameter arrays).
+ * pack_scalars(obj, paths, kinds, out) -> None
+ *     The attributes of ``obj`` named by ``paths`` (a tuple of tuples of str: a dotted
+ *     name split, each element an attribute of the previous object) packed into the
+ *     writable buffer ``out`` as ``struct.pack_into("=" + kinds, out, 0, *values)``
+ *     would: ``kinds`` a bytes of 'd' (float64, PyFloat_Pack8 in native order), 'q'
+ *     (int64 of the value's __index__) and '?' (one byte 0/1, the value's truth),
+ *     byte for byte the same (flight/fsw/scalar_seal.py keeps struct as the
+ *     reference). A value of the wrong type raises TypeError, an int beyond 64 bits
+ *     OverflowError (where struct raises struct.error), an attribute missing
+ *     AttributeError; ``out`` of another size than the kinds need ValueError.
  * covariance_symmetry(P, tol) -> int
  *     0 if every ``|P_ij - P_ji| <= tol sqrt(|P_ii|) sqrt(|P_jj|)``; 1 if any
  *     such difference or any sqrt(|P_ii|) is not finite (NaN, Inf); 2 if P is
@@ -28,7 +43,8 @@
  *     is kept beside the call in flight/fsw/param_guard.py.
  *
  * Misuse (wrong type, shape, not contiguous) raises TypeError/ValueError.
- * Nothing is allocated but the returned integer.
+ * Nothing is allocated but the returned integer (pack_scalars: the transient
+ * references of a dotted path's intermediate objects, none kept).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -108,31 +124,49 @@ static uint32_t crc_hw(uint32_t crc, const unsigned char *p, size_t n)
 }
 #endif
 
-static PyObject *crc_common(PyObject *const *args, Py_ssize_t nargs, int force_table)
+/* (data, crc=0): the optional ``crc`` argument args[1] (0 when absent); -1 with the
+ * exception set (``usage`` names the call) */
+static int crc_start(PyObject *const *args, Py_ssize_t nargs, const char *usage, uint32_t *crc)
 {
     if (nargs < 1 || nargs > 2) {
-        PyErr_SetString(PyExc_TypeError, "crc32c(buffer, crc=0)");
-        return NULL;
+        PyErr_SetString(PyExc_TypeError, usage);
+        return -1;
     }
-    uint32_t crc = 0;
+    *crc = 0;
     if (nargs == 2) {
         unsigned long v = PyLong_AsUnsignedLongMask(args[1]);
         if (v == (unsigned long)-1 && PyErr_Occurred())
-            return NULL;
-        crc = (uint32_t)v;
+            return -1;
+        *crc = (uint32_t)v;
     }
+    return 0;
+}
+
+/* the register ``*c`` (pre-inverted) advanced over a contiguous buffer; -1 on error */
+static int crc_update(PyObject *obj, uint32_t *c, int force_table)
+{
     Py_buffer view;
-    if (PyObject_GetBuffer(args[0], &view, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    uint32_t c = ~crc;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS) < 0)
+        return -1;
 #ifdef HALFSAT_X86_CRC
     if (have_hw && !force_table)
-        c = crc_hw(c, (const unsigned char *)view.buf, (size_t)view.len);
+        *c = crc_hw(*c, (const unsigned char *)view.buf, (size_t)view.len);
     else
 #endif
-        c = crc_table(c, (const unsigned char *)view.buf, (size_t)view.len);
+        *c = crc_table(*c, (const unsigned char *)view.buf, (size_t)view.len);
     (void)force_table;
     PyBuffer_Release(&view);
+    return 0;
+}
+
+static PyObject *crc_common(PyObject *const *args, Py_ssize_t nargs, int force_table)
+{
+    uint32_t crc;
+    if (crc_start(args, nargs, "crc32c(buffer, crc=0)", &crc) < 0)
+        return NULL;
+    uint32_t c = ~crc;
+    if (crc_update(args[0], &c, force_table) < 0)
+        return NULL;
     return PyLong_FromUnsignedLong(~c);
 }
 
@@ -195,6 +229,124 @@ static PyObject *py_covariance_symmetry(PyObject *self, PyObject *const *args, P
     return PyLong_FromLong(nonfinite ? 1 : (asym ? 2 : 0));
 }
 
+
+static PyObject *py_crc32c_many(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    uint32_t crc;
+    if (crc_start(args, nargs, "crc32c_many(buffers: tuple, crc=0)", &crc) < 0)
+        return NULL;
+    if (!PyTuple_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "crc32c_many: buffers must be a tuple");
+        return NULL;
+    }
+    uint32_t c = ~crc;
+    const Py_ssize_t n = PyTuple_GET_SIZE(args[0]);
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (crc_update(PyTuple_GET_ITEM(args[0], i), &c, 0) < 0)
+            return NULL;
+    return PyLong_FromUnsignedLong(~c);
+}
+
+/* obj.<path[0]>.<path[1]>... as a new reference (NULL with the exception set) */
+static PyObject *get_path(PyObject *obj, PyObject *path)
+{
+    if (!PyTuple_Check(path) || PyTuple_GET_SIZE(path) < 1) {
+        PyErr_SetString(PyExc_TypeError, "pack_scalars: each path is a non-empty tuple of str");
+        return NULL;
+    }
+    Py_INCREF(obj);
+    for (Py_ssize_t k = 0; k < PyTuple_GET_SIZE(path); k++) {
+        PyObject *next = PyObject_GetAttr(obj, PyTuple_GET_ITEM(path, k));
+        Py_DECREF(obj);
+        if (next == NULL)
+            return NULL;
+        obj = next;
+    }
+    return obj;
+}
+
+static PyObject *py_pack_scalars(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4 || !PyTuple_Check(args[1]) || !PyBytes_Check(args[2])) {
+        PyErr_SetString(PyExc_TypeError,
+                        "pack_scalars(obj, paths: tuple, kinds: bytes, out: writable buffer)");
+        return NULL;
+    }
+    PyObject *obj = args[0], *paths = args[1];
+    const char *kinds = PyBytes_AS_STRING(args[2]);
+    const Py_ssize_t n = PyBytes_GET_SIZE(args[2]);
+    if (PyTuple_GET_SIZE(paths) != n) {
+        PyErr_SetString(PyExc_ValueError, "pack_scalars: one kind per path");
+        return NULL;
+    }
+    Py_ssize_t need = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (kinds[i] == 'd' || kinds[i] == 'q')
+            need += 8;
+        else if (kinds[i] == '?')
+            need += 1;
+        else {
+            PyErr_SetString(PyExc_ValueError, "pack_scalars: kinds are 'd', 'q' or '?'");
+            return NULL;
+        }
+    }
+    Py_buffer out;
+    if (PyObject_GetBuffer(args[3], &out, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    if (out.len != need) {
+        PyBuffer_Release(&out);
+        PyErr_SetString(PyExc_ValueError, "pack_scalars: out is not the size the kinds need");
+        return NULL;
+    }
+    unsigned char *p = (unsigned char *)out.buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = get_path(obj, PyTuple_GET_ITEM(paths, i));
+        if (v == NULL)
+            goto fail;
+        int err = 0;
+        if (kinds[i] == 'd') {
+            double x = PyFloat_AsDouble(v);
+            if (x == -1.0 && PyErr_Occurred())
+                err = 1;
+            else
+                err = PyFloat_Pack8(x, (char *)p, PY_LITTLE_ENDIAN) < 0;
+            p += 8;
+        } else if (kinds[i] == 'q') {
+            /* struct: an int or an object with __index__, else an error */
+            PyObject *ix = PyLong_Check(v) ? (Py_INCREF(v), v)
+                         : (PyIndex_Check(v) ? PyNumber_Index(v) : NULL);
+            if (ix == NULL) {
+                if (!PyErr_Occurred())
+                    PyErr_SetString(PyExc_TypeError, "pack_scalars: not an integer");
+                err = 1;
+            } else {
+                long long x = PyLong_AsLongLong(ix);
+                Py_DECREF(ix);
+                if (x == -1 && PyErr_Occurred())
+                    err = 1;
+                else
+                    memcpy(p, &x, 8);
+            }
+            p += 8;
+        } else {
+            int t = PyObject_IsTrue(v);
+            if (t < 0)
+                err = 1;
+            else
+                *p = (unsigned char)t;
+            p += 1;
+        }
+        Py_DECREF(v);
+        if (err)
+            goto fail;
+    }
+    PyBuffer_Release(&out);
+    Py_RETURN_NONE;
+fail:
+    PyBuffer_Release(&out);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"crc32c", (PyCFunction)(void (*)(void))py_crc32c, METH_FASTCALL,
      "crc32c(buffer, crc=0) -> int: CRC-32C of a contiguous buffer, continuing from crc."},
@@ -202,6 +354,10 @@ static PyMethodDef methods[] = {
      "crc32c_table(buffer, crc=0) -> int: the same, always on the table path."},
     {"hardware", py_hardware, METH_NOARGS,
      "hardware() -> bool: crc32c uses the CPU's CRC-32C instruction."},
+    {"crc32c_many", (PyCFunction)(void (*)(void))py_crc32c_many, METH_FASTCALL,
+     "crc32c_many(buffers, crc=0) -> int: crc32c over a tuple of buffers in order."},
+    {"pack_scalars", (PyCFunction)(void (*)(void))py_pack_scalars, METH_FASTCALL,
+     "pack_scalars(obj, paths, kinds, out): attributes packed as struct '=' + kinds."},
     {"covariance_symmetry", (PyCFunction)(void (*)(void))py_covariance_symmetry, METH_FASTCALL,
      "covariance_symmetry(P, tol) -> 0 symmetric, 1 not finite, 2 asymmetric beyond tol."},
     {NULL, NULL, 0, NULL}};

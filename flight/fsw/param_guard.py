@@ -123,6 +123,8 @@ _SCALARS = struct.Struct(f"={len(PARAM_SCALARS)}d")
 """The bytes the CRC covers for PARAM_SCALARS: native-order float64, those of a numpy
 float64 array of them (the CRC values are unchanged from when they were copied into one)."""
 _GET_SCALARS = attrgetter(*PARAM_SCALARS)
+_PARAM_PATHS = tuple((n,) for n in PARAM_SCALARS)  # for _guard_core.pack_scalars
+_PARAM_KINDS = b"d" * len(PARAM_SCALARS)
 
 
 class Upset(IntFlag):
@@ -210,9 +212,18 @@ def restore_plausibility(payload, mk: Mekf) -> tuple[str, str] | None:
 class ParamGuard:
     """CRC of ``mk``'s loaded parameters and seal of its state (module docstring)."""
 
-    def __init__(self, mk: Mekf) -> None:
+    def __init__(self, mk: Mekf, *, compiled: bool = True) -> None:
         self.mk = mk
         self._scal = bytearray(_SCALARS.size)
+        # the compiled path (one call per CRC over every buffer, the scalars packed in C)
+        # where the extension is built and the CPU has the CRC-32C instruction; else zlib
+        # and struct, the reference (the same detections: tests/test_guard_core.py)
+        self._compiled = bool(compiled and _core is not None and _seal_crc is _core.crc32c)
+        # the buffers under the state seal, in the order of the chained CRC: the filter
+        # binds them once at its construction (its writes are in place)
+        self._state_bufs = (mk._xs, mk.q, mk.P) + tuple(
+            getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a))
+        self._param_bufs_mk = self._param_bufs(mk)
         self._ref = Mekf(mk.config)  # golden parameters, from the same configuration
         self.crc = self._param_crc(mk)
         self._ref_crc = self._param_crc(self._ref)
@@ -242,15 +253,26 @@ class ParamGuard:
         self._seal = 0
         self._sealed = False
         self._arrays = tuple(getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a))
-        self.scalars = ScalarSeal(mk, [a for a in FILTER_SCALARS if hasattr(mk, a)])
+        self.scalars = ScalarSeal(mk, [a for a in FILTER_SCALARS if hasattr(mk, a)],
+                                  compiled=self._compiled)
         self.scalar_unrepaired = False  # the last SCALAR_SEAL could not be undone
         self.detections = {f.name: 0 for f in Upset if f != Upset.OK}
         self.repairs = 0
+
+    def _param_bufs(self, mk: Mekf) -> tuple:
+        """The parameter CRC's buffers: the packed scalars, then the order of
+        _param_arrays; bound at construction like the state's."""
+        return (self._scal, mk.P0_diag, mk.lever_arm_body_m) + tuple(
+            s.threshold for s in mk.stats)
 
     def _param_crc(self, mk: Mekf) -> int:
         # every frame: the scalars packed in one call, the arrays read where they are
         # (no per-call list; the order of PARAM_SCALARS and _param_arrays)
         s = self._scal
+        if self._compiled:  # the same bytes packed in C, one CRC-32C call over everything
+            _core.pack_scalars(mk, _PARAM_PATHS, _PARAM_KINDS, s)
+            return _core.crc32c_many(self._param_bufs_mk if mk is self.mk
+                                     else self._param_bufs(mk))
         _SCALARS.pack_into(s, 0, *_GET_SCALARS(mk))
         c = zlib.crc32(s)
         c = zlib.crc32(mk.P0_diag.data, c)
@@ -284,8 +306,11 @@ class ParamGuard:
 
     def _state_crc(self) -> int:
         mk = self.mk
+        p = mk.covariance  # (flushes a pending accumulated transition first)
+        if self._compiled:  # one call over the bound buffers
+            return _core.crc32c_many(self._state_bufs)
         crc = _seal_crc
-        c = crc(mk.covariance, crc(mk.q, crc(mk._xs)))
+        c = crc(p, crc(mk.q, crc(mk._xs)))
         for a in self._arrays:
             c = crc(a, c)
         return c

@@ -6,14 +6,23 @@ at the last legitimate write, and undone from that copy. The copy carries its ow
 (zlib's CRC-32), so a hit of the copy is told from a hit of the value. Used for the
 filter's steering scalars (:class:`flight.fsw.param_guard.ParamGuard`), the App's
 (``flight.app.app.APP_SCALARS``) and the health monitor's heartbeat table
-(:class:`flight.fsw.health.Health`). Standard library only.
+(:class:`flight.fsw.health.Health`). Standard library only, and the compiled
+:func:`flight.fsw._guard_core.pack_scalars` where it is built: the attributes read and
+packed in one call, byte for byte what ``struct`` packs (the reference, and the fallback:
+``tests/test_guard_core.py`` compares the two, and their seal decisions on random flips).
 """
 
 from __future__ import annotations
 
 import struct
+import sys
 import zlib
 from operator import attrgetter
+
+try:
+    from flight.fsw._guard_core import pack_scalars as _pack_c
+except ImportError:  # extension not built: struct (slower, the same bytes)
+    _pack_c = None
 
 __all__ = ["ScalarSeal", "owner_of"]
 
@@ -37,13 +46,16 @@ class ScalarSeal:
     single upset of either the live value or the copy is thus detected, and one of the
     live value is undone exactly. ``last_damaged`` names the first attribute found
     different. A name may be dotted (``"att_schedule.in_eclipse"``: an attribute of a
-    member object, :func:`owner_of`). Allocation: the transient tuple of the attribute
-    values only.
+    member object, :func:`owner_of`). Allocation: none with the compiled packer (the
+    values are read and packed in one call); the transient tuple of the attribute values
+    with ``struct`` (``compiled=False``, or the extension not built).
     """
 
-    def __init__(self, obj, names) -> None:
+    def __init__(self, obj, names, *, compiled: bool = True) -> None:
         self.obj = obj
         self.names = tuple(names)
+        self._packer = _pack_c if compiled else None
+        self._paths = tuple(tuple(sys.intern(p) for p in n.split(".")) for n in self.names)
         self._get = attrgetter(*self.names)
         self._get1 = tuple(attrgetter(n) for n in self.names)
         self._build()
@@ -60,11 +72,15 @@ class ScalarSeal:
             v = g(self.obj)
             fmt += "?" if type(v) is bool else ("q" if type(v) is int else "d")
         self._st = struct.Struct(fmt)
+        self._kinds = fmt[1:].encode()
         if len(getattr(self, "_sealed", b"")) != self._st.size:
             self._sealed = bytearray(self._st.size)
             self._now = bytearray(self._st.size)
 
     def _pack(self, buf: bytearray) -> None:
+        if self._packer is not None:  # the same bytes as struct below, in one call
+            self._packer(self.obj, self._paths, self._kinds, buf)
+            return
         v = self._get(self.obj)
         self._st.pack_into(buf, 0, *(v if len(self.names) > 1 else (v,)))
 
