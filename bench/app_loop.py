@@ -344,11 +344,18 @@ def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
             for attr in ("verify", "seal"):
                 setattr(app._app_seal, attr, w.part(f"app_seal.{attr}",
                                                     getattr(app._app_seal, attr)))
+        g = app.guard
+        g._state_crc = w.part("guard.state_crc", g._state_crc)
+        for attr in ("verify", "seal"):
+            setattr(g.scalars, attr, w.part(f"guard.scalars.{attr}", getattr(g.scalars, attr)))
         mk = app.mekf
-        for attr in ("propagate",):
+        for attr in ("propagate", "_flush"):
             setattr(mk, attr, w.part(f"mekf.{attr}", getattr(mk, attr)))
         exe._check_integrity = w.part("executive.integrity_check", exe._check_integrity)
         app.imu.read = w.part("imu.driver_read", app.imu.read)
+        world.bus.read_block = w.part("imu.bus_read_block (emulated)", world.bus.read_block)
+        app._gyro_check = w.part("imu.gyro_check", app._gyro_check)
+        app.att_meas.push_accel = w.part("imu.push_accel", app.att_meas.push_accel)
         step_b = w.through("hs_cg_frame_b", exe.step)
         for _ in range(frames):
             step_b()
@@ -395,8 +402,10 @@ def callgrind(warm_s: float, frames: int) -> dict:
                *(f"--toggle-collect={n}" for n in _CG_TOGGLES),
                sys.executable, str(Path(__file__).resolve()), "--_cg-child", str(lib),
                str(warm_s), str(frames), str(res)]
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       env={**os.environ, "PYTHONHASHSEED": "0"})
+        r = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           env={**os.environ, "PYTHONHASHSEED": "0"})
+        if r.returncode:
+            raise SystemExit(f"the callgrind child failed:\n{r.stderr[-3000:]}")
         child = json.loads(res.read_text())
         inc = _cg_inclusive(cg)
     tramp = inc.get("hs_cg_empty", 0) / 1000.0

@@ -175,6 +175,19 @@ def test_guard_detects_the_same_upsets_on_both_paths(monkeypatch, compiled):
 
 # ------------------------------------------- one call per seal (issue 25): C against struct/zlib
 
+@pytest.mark.parametrize("n", [3071, 3072, 3073, 3095, 14112, 14113, 14119, 40000])
+def test_crc32c_three_streams_on_large_buffers_match_the_definition(n):
+    """Buffers from 3072 bytes run as three interleaved CRC streams joined by GF(2)
+    multiplication (the hardware path): the definition and the table path decide."""
+    rng = np.random.default_rng(n)
+    for offset in (0, 3, 8):
+        buf = rng.integers(0, 256, n + offset, dtype=np.uint8).tobytes()
+        data = memoryview(buf)[offset:]
+        start = int(rng.integers(2**32))
+        want = crc32c_bitwise(bytes(data), start) if n <= 14113 else gc.crc32c_table(data, start)
+        assert gc.crc32c(data, start) == want
+        assert gc.crc32c_table(data, start) == want
+
 def test_crc32c_many_is_the_crc_of_the_concatenation():
     rng = np.random.default_rng(3)
     for _ in range(20):

@@ -12,8 +12,9 @@
  *     vectors; check value 0xE3069283 for b"123456789") of any contiguous
  *     buffer, continuing from ``crc`` (the value returned for the data before,
  *     as with zlib.crc32). The x86-64 SSE4.2 ``crc32`` instruction where the
- *     CPU has it (checked at run time), else a slicing-by-8 table; both give
- *     the same value. Like every CRC-32 it detects every error burst of up to
+ *     CPU has it (checked at run time; from 3 kB on in three interleaved streams
+ *     joined by GF(2) multiplication, ~2.5x faster on the 14 kB covariance), else a
+ *     slicing-by-8 table; all give the same value. Like every CRC-32 it detects every error burst of up to
  *     32 bits and every odd number of flipped bits; CRC-32C has Hamming
  *     distance 4 to ~2^31 bits (Koopman 2002), more than zlib's polynomial.
  * crc32c_table(buffer, crc=0) -> int
@@ -58,6 +59,8 @@
 #endif
 
 static uint32_t table[8][256];
+static uint32_t x2k[32]; /* x^(2^k) mod P, k = 0..31 (table_init) */
+static uint32_t mulmodp(uint32_t a, uint32_t b);
 static int have_hw = 0;
 
 static void table_init(void)
@@ -71,6 +74,9 @@ static void table_init(void)
     for (uint32_t n = 0; n < 256; n++)
         for (int t = 1; t < 8; t++)
             table[t][n] = (table[t - 1][n] >> 8) ^ table[0][table[t - 1][n] & 0xFFu];
+    x2k[0] = 1u << 30; /* x^1 */
+    for (int k = 1; k < 32; k++)
+        x2k[k] = mulmodp(x2k[k - 1], x2k[k - 1]);
 }
 
 /* slicing-by-8 (Kounavis & Berry, Intel 2005) on the reflected CRC register */
@@ -101,15 +107,70 @@ static uint32_t crc_table(uint32_t crc, const unsigned char *p, size_t n)
     return crc;
 }
 
+/* GF(2) arithmetic modulo the CRC polynomial, reflected (bit 31 is x^0): a register
+ * advanced over n zero bytes is the register times x^(8 n) mod P, which joins the CRCs of
+ * consecutive pieces computed independently (CRC linearity; the method of zlib's
+ * crc32_combine, written here for CRC-32C) */
+static uint32_t mulmodp(uint32_t a, uint32_t b)
+{
+    uint32_t prod = 0;
+    for (uint32_t m = 1u << 31; m; m >>= 1) {
+        if (a & m)
+            prod ^= b;
+        b = (b & 1u) ? (b >> 1) ^ 0x82F63B78u : b >> 1;
+    }
+    return prod;
+}
+
+/* x^(8 n) mod P */
+static uint32_t x8n(size_t n)
+{
+    uint32_t p = 1u << 31; /* x^0 */
+    for (unsigned k = 3; n; n >>= 1, k++)
+        if (n & 1u)
+            p = mulmodp(x2k[k & 31u], p);
+    return p;
+}
+
 #ifdef HALFSAT_X86_CRC
+/* One CRC instruction per 8 bytes has a latency of 3 cycles and a throughput of 1: a
+ * buffer of at least STREAMS_MIN bytes is run as three interleaved streams (three
+ * registers), joined with x8n (cached for the last stream length: the seal's buffers
+ * repeat). The same value as the serial loop (tests/test_guard_core.py). */
+#define STREAMS_MIN 3072
+
 __attribute__((target("sse4.2")))
 static uint32_t crc_hw(uint32_t crc, const unsigned char *p, size_t n)
 {
+    static size_t cached_len = 0;
+    static uint32_t cached_x1 = 0, cached_x2 = 0;
     while (n && ((uintptr_t)p & 7u)) {
         crc = _mm_crc32_u8(crc, *p++);
         n--;
     }
     uint64_t c = crc;
+    if (n >= STREAMS_MIN) {
+        const size_t len = (n / 24) * 8; /* bytes per stream */
+        const unsigned char *pb = p + len, *pc = p + 2 * len;
+        uint64_t cb = 0, cc = 0;
+        for (size_t i = 0; i < len; i += 8) {
+            uint64_t wa, wb, wc;
+            memcpy(&wa, p + i, 8);
+            memcpy(&wb, pb + i, 8);
+            memcpy(&wc, pc + i, 8);
+            c = _mm_crc32_u64(c, wa);
+            cb = _mm_crc32_u64(cb, wb);
+            cc = _mm_crc32_u64(cc, wc);
+        }
+        if (len != cached_len) {
+            cached_x1 = x8n(len);
+            cached_x2 = x8n(2 * len);
+            cached_len = len;
+        }
+        c = mulmodp(cached_x2, (uint32_t)c) ^ mulmodp(cached_x1, (uint32_t)cb) ^ (uint32_t)cc;
+        p += 3 * len;
+        n -= 3 * len;
+    }
     while (n >= 8) {
         uint64_t w;
         memcpy(&w, p, 8);
