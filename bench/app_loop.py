@@ -245,7 +245,7 @@ def _median_split(splits: list[dict]) -> dict:
 
 
 _CG_PARTS = 40  # trampolines for the per-part counts
-_CG_TOGGLES = ("hs_cg_frame_a", "hs_cg_frame_b", "hs_cg_world", "hs_cg_cal")
+_CG_TOGGLES = ("hs_cg_frame_a", "hs_cg_frame_b", "hs_cg_world", "hs_cg_cal", "hs_cg_cal2")
 
 
 def _cg_library(d: Path) -> Path:
@@ -286,6 +286,8 @@ class _CgWrap:
         spec.loader.exec_module(self.lib)
         self.names: dict[int, str] = {}
         self.calls: dict[int, int] = {}
+        self.nested: dict[int, int] = {}  # calls of other parts made inside each part
+        self._stack: list[int] = []
 
     def through(self, tramp: str, fn):
         """``fn`` called through trampoline ``tramp`` (positional arguments and result kept)."""
@@ -300,14 +302,24 @@ class _CgWrap:
         if k >= _CG_PARTS:
             raise RuntimeError("more profiled parts than trampolines")
         self.names[k] = name
-        self.calls[k] = 0
+        self.calls[k] = self.nested[k] = 0
         t = getattr(self.lib, f"hs_cg_{k}")
-        calls = self.calls
+        calls, nested, stack = self.calls, self.nested, self._stack
 
         def run(*a):
             calls[k] += 1
-            return t(fn, *a)
+            if stack:
+                nested[stack[-1]] += 1
+            stack.append(k)
+            try:
+                return t(fn, *a)
+            finally:
+                stack.pop()
         return run
+
+
+_TASK_NAMES = {"guard_check", "imu_read", "propagate", "gps_read", "gps_update", "attitude",
+               "nav_snapshot", "telemetry", "health", "checkpoint", "guard_seal"}
 
 
 def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
@@ -359,15 +371,24 @@ def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
         step_b = w.through("hs_cg_frame_b", exe.step)
         for _ in range(frames):
             step_b()
+        # the trampoline's own cost (inside a part's count), and a whole wrapped call's as
+        # the enclosing part sees it (cal2 - cal: 1000 wrapped no-ops less the bare loop)
         empty = w.through("hs_cg_empty", lambda: None)
+        wrapped = w.part("calibration", lambda: None)
 
         def calibrate():
             for _ in range(1000):
                 empty()
+
+        def calibrate2():
+            for _ in range(1000):
+                wrapped()
         w.through("hs_cg_cal", calibrate)()
+        w.through("hs_cg_cal2", calibrate2)()
         bad = app.counters["upsets_detected"]
         app.shutdown()
-    out.write_text(json.dumps({"names": w.names, "calls": w.calls, "frames": frames,
+    out.write_text(json.dumps({"names": w.names, "calls": w.calls, "nested": w.nested,
+                               "frames": frames,
                                "upsets_detected": bad}))
 
 
@@ -409,16 +430,23 @@ def callgrind(warm_s: float, frames: int) -> dict:
         child = json.loads(res.read_text())
         inc = _cg_inclusive(cg)
     tramp = inc.get("hs_cg_empty", 0) / 1000.0
+    wrap = (inc.get("hs_cg_cal2", 0) - inc.get("hs_cg_cal", 0)) / 1000.0 + tramp
     n = child["frames"]
-    parts = {}
+    parts, tasks = {}, 0.0
+    top = set(child["names"][k] for k in child["names"]) & _TASK_NAMES
     for k, name in child["names"].items():
         c = child["calls"][k]
-        if c:
-            parts[name] = round((inc.get(f"hs_cg_{k}", 0) - tramp * c) / n)
+        if c and name != "calibration":
+            # own trampoline out, and the wrappers of the parts called inside it
+            v = (inc.get(f"hs_cg_{k}", 0) - tramp * c - wrap * child["nested"][k]) / n
+            parts[name] = round(v)
+            if name in top:
+                tasks += v
+    parts["executive_and_rest"] = round(inc.get("hs_cg_frame_a", 0) / n - tasks)
     return {"bench": "app_loop --callgrind", "warm_s": warm_s, "frames": n,
             "app_instr_per_frame": round(inc.get("hs_cg_frame_a", 0) / n),
             "instrumented_frame_instr": round(inc.get("hs_cg_frame_b", 0) / n),
-            "tramp_instr_per_call": round(tramp),
+            "tramp_instr_per_call": round(tramp), "wrapped_call_instr": round(wrap),
             "calls_per_frame": {child["names"][k]: round(c / n, 3)
                                 for k, c in child["calls"].items()},
             "instr_per_frame": dict(sorted(parts.items(), key=lambda kv: -kv[1])),

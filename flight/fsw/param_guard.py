@@ -220,9 +220,10 @@ class ParamGuard:
         # and struct, the reference (the same detections: tests/test_guard_core.py)
         self._compiled = bool(compiled and _core is not None and _seal_crc is _core.crc32c)
         # the buffers under the state seal, in the order of the chained CRC: the filter
-        # binds them once at its construction (its writes are in place)
-        self._state_bufs = (mk._xs, mk.q, mk.P) + tuple(
-            getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a))
+        # binds them once at its construction (its writes are in place); held as
+        # memoryviews, whose buffer export costs ~10x less than an ndarray's per call
+        self._state_bufs = tuple(memoryview(a) for a in (mk._xs, mk.q, mk.P) + tuple(
+            getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a)))
         self._param_bufs_mk = self._param_bufs(mk)
         self._ref = Mekf(mk.config)  # golden parameters, from the same configuration
         self.crc = self._param_crc(mk)
@@ -262,8 +263,8 @@ class ParamGuard:
     def _param_bufs(self, mk: Mekf) -> tuple:
         """The parameter CRC's buffers: the packed scalars, then the order of
         _param_arrays; bound at construction like the state's."""
-        return (self._scal, mk.P0_diag, mk.lever_arm_body_m) + tuple(
-            s.threshold for s in mk.stats)
+        return tuple(memoryview(b) for b in (self._scal, mk.P0_diag, mk.lever_arm_body_m)
+                     + tuple(s.threshold for s in mk.stats))
 
     def _param_crc(self, mk: Mekf) -> int:
         # every frame: the scalars packed in one call, the arrays read where they are
