@@ -1,11 +1,13 @@
 """Build hook for the compiled modules: flight.nav._mekf_core (the MEKF hot path),
-flight.fsw._guard_core (the upset guard's CRC-32C seal and covariance symmetry check)
-and hil.world._orbit_core (the streaming HIL world's truth orbit integrator).
+flight.fsw._guard_core (the upset guard's CRC-32C seals, scalar packing and covariance
+symmetry check), drivers._imu_core (the ICM-20948 burst decoded in one call) and
+hil.world._orbit_core (the streaming HIL world's truth orbit integrator).
 
 Everything else is declared in setup.cfg. All extensions are optional: where no
 C compiler is available the install still succeeds, flight.nav.mekf runs on its
 numpy backend (slower, same results; see docs/mekf.md), flight.fsw.param_guard on
-zlib's CRC-32 and numpy (slower, same detections) and hil.loop.emulation on its
+zlib's CRC-32 and numpy (slower, same detections), drivers.icm20948 on its Python
+decode (slower, the same samples) and hil.loop.emulation on its
 scalar Python RK4 (slower, bit-identical results). hil.world._orbit_core must not
 fuse multiply-adds (-ffp-contract=off) to stay bit-identical to the Python one.
 """
@@ -31,5 +33,7 @@ setup(py_modules=["halfsat_dialect_hook"], cmdclass={"build_py": BuildPyWithDial
       ext_modules=[Extension("flight.nav._mekf_core", ["flight/nav/_mekf_core.c"], optional=True,
                              extra_compile_args=["-ffp-contract=off"]),
                    Extension("flight.fsw._guard_core", ["flight/fsw/_guard_core.c"], optional=True),
+                   Extension("drivers._imu_core", ["drivers/_imu_core.c"], optional=True,
+                             extra_compile_args=["-ffp-contract=off"]),
                    Extension("hil.world._orbit_core", ["hil/world/_orbit_core.c"], optional=True,
                              extra_compile_args=["-ffp-contract=off"])])

@@ -137,6 +137,11 @@ SCHEMA: dict[str, Any] = {
                          doc="identical raw vectors in a row flagged stuck (0: off)"),
 }
 
+try:
+    from drivers._imu_core import icm20948_decode as _decode_c
+except ImportError:  # extension not built: the Python decode below (slower, the same samples)
+    _decode_c = None
+
 _BE7 = struct.Struct(">7h")
 _LE3 = struct.Struct("<3h")
 _INVALID_IMU = SampleFlags.GYRO_INVALID | SampleFlags.ACCEL_INVALID
@@ -145,6 +150,7 @@ _INVALID_IMU = SampleFlags.GYRO_INVALID | SampleFlags.ACCEL_INVALID
 _FLAGS = tuple(SampleFlags(i) for i in range(2 * max(int(f) for f in SampleFlags)))
 _MAG_STALE = int(SampleFlags.MAG_STALE)
 _MAG_SATURATED = int(SampleFlags.MAG_SATURATED)
+_MAG_TAKEN = 1 << 16  # icm20948_decode: a new magnetometer vector was taken
 
 
 class Icm20948:
@@ -186,6 +192,14 @@ class Icm20948:
         self._mag_last = [0, 0, 0]
         self._mag_seen = False
         self.started = False
+        #: the burst decoded in one compiled call (drivers/_imu_core.c); None: in Python
+        #: (the reference, :meth:`_decode_py`). Set to None to use the Python decode.
+        self.decode_c = _decode_c
+        mag_axes = self._mag_axes
+        self._plan = (self.gyro_monitor, self.accel_monitor, self.mag_monitor, self._mag_last,
+                      case.perm + case.perm + mag_axes.perm,
+                      case.sign + case.sign + mag_axes.sign
+                      + (self.gyro_rad_s_per_lsb, self.accel_m_s2_per_lsb, self.mag_nt_per_lsb))
 
     # ------------------------------------------------------------ bus helpers
     def _select(self, bank: int) -> Status:
@@ -340,6 +354,23 @@ class Icm20948:
             sample.flags = _INVALID_IMU | (SampleFlags.MAG_INVALID if self.has_mag else 0)
             sample.status = st
             return st
+        dc = self.decode_c
+        if dc is not None:  # the same decode as _decode_py, in one call
+            flags = dc(self._burst, sample, self._plan, self.has_mag, self._mag_seen)
+            if flags & _MAG_TAKEN:
+                self._mag_seen = True
+                flags &= ~_MAG_TAKEN
+        else:
+            flags = self._decode_py(sample)
+        sample.has_mag = self.has_mag and self._mag_seen
+        sample.t_s = self.clock()
+        sample.flags = _FLAGS[flags]
+        sample.status = Status.OK
+        return Status.OK
+
+    def _decode_py(self, sample: ImuSample) -> int:
+        """The burst into ``sample`` (vectors, temperature); its SampleFlags bits as an int
+        (the reference of drivers/_imu_core.c's icm20948_decode)."""
         b = self._burst
         ax, ay, az, gx, gy, gz, t = _BE7.unpack_from(b, 0)
         flags = (self.gyro_monitor.update(gx, gy, gz)._value_
@@ -349,11 +380,7 @@ class Icm20948:
         sample.temp_c = t / TEMP_LSB_PER_C + TEMP_ROOM_C
         if self.has_mag:
             flags |= self._decode_mag(b, sample)
-        sample.has_mag = self.has_mag and self._mag_seen
-        sample.t_s = self.clock()
-        sample.flags = _FLAGS[flags]
-        sample.status = Status.OK
-        return Status.OK
+        return flags
 
     def _decode_mag(self, b: bytearray, sample: ImuSample) -> int:
         """Magnetometer part of the burst into ``sample``; its SampleFlags bits as an int."""

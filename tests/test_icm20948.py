@@ -333,3 +333,107 @@ def test_read_path_allocation_free():
     assert net <= 64 and peak <= 1536, (net, peak)
     net, peak = measure(lambda: drv.read(s), 2000)  # NOT_READY path
     assert net <= 64 and peak <= 512, (net, peak)
+
+
+# ------------------------------------------- the compiled decode against the Python one (issue 25)
+
+class _BurstBus:
+    """A bus that answers INT_STATUS_1 with data ready and the burst with given bytes."""
+
+    def __init__(self):
+        self.burst = bytes(23)
+
+    def read_block(self, addr, reg, n, out):
+        if n == 1:
+            out[0] = 0x01
+        else:
+            out[:n] = self.burst[:n]
+        return Status.OK
+
+
+def _burst_stream(rng, n):
+    """Random bursts with runs of repeats (stuck), rails (saturation), DRDY and HOFL."""
+    out, prev = [], None
+    for _ in range(n):
+        r = rng.random()
+        if prev is not None and r < 0.3:
+            b = bytearray(prev)  # the same vectors again (stuck runs)
+            b[14] = int(rng.integers(2))  # ST1.DRDY either way
+        else:
+            b = bytearray(rng.integers(0, 256, 23, dtype=np.uint8).tobytes())
+            if r < 0.45:  # a rail: +-32767 / -32768 on some axis
+                k = int(rng.integers(7)) * 2
+                b[k:k + 2] = (32767 if rng.random() < 0.5 else -32768).to_bytes(2, "big",
+                                                                             signed=True)
+            b[14] &= 0x01 if rng.random() < 0.5 else 0x00
+            b[22] = 0x08 if rng.random() < 0.1 else 0x00
+        out.append(bytes(b))
+        prev = b
+    return out
+
+
+@pytest.mark.parametrize("config", [{}, {"axes": ["+y", "-x", "+z"], "stuck_count": 3},
+                                    {"mag_enabled": False, "stuck_count": 2},
+                                    {"gyro_fs_dps": 2000, "accel_fs_g": 16, "stuck_count": 0}])
+def test_compiled_decode_gives_the_python_decode_samples_flags_and_monitors(config):
+    import drivers.icm20948 as mod
+
+    if mod._decode_c is None:
+        pytest.skip("drivers._imu_core not built")
+    rng = np.random.default_rng(len(str(config)))
+    drivers, samples = [], []
+    for compiled in (True, False):
+        bus = _BurstBus()
+        drv = Icm20948(bus, config, sleep=lambda s: None, clock=lambda: 1.5)
+        if not compiled:
+            drv.decode_c = None
+        drv.started = True
+        drivers.append((drv, bus))
+        samples.append(ImuSample())
+    seen_flags = 0
+    for burst in _burst_stream(rng, 400):
+        got = []
+        for (drv, bus), s in zip(drivers, samples, strict=True):
+            bus.burst = burst
+            st = drv.read(s)
+            got.append((st, int(s.flags), s.has_mag, s.temp_c, s.gyro_rad_s.tobytes(),
+                        s.accel_m_s2.tobytes(), s.mag_nt.tobytes(), drv._mag_seen,
+                        tuple(drv._mag_last)))
+        assert got[0] == got[1]
+        seen_flags |= got[0][1]
+    for name in ("gyro_monitor", "accel_monitor", "mag_monitor"):
+        a, b = (getattr(d, name) for d, _ in drivers)
+        assert (a.saturated_total, a.stuck_total, a._repeats, a._last) == \
+            (b.saturated_total, b.stuck_total, b._repeats, b._last)
+    # the stream exercised saturation and (with a stuck count) stuck runs and a stale field
+    assert seen_flags & int(SampleFlags.GYRO_SATURATED | SampleFlags.ACCEL_SATURATED)
+    if config.get("stuck_count", 50) and config.get("stuck_count", 50) <= 3:
+        assert seen_flags & int(SampleFlags.GYRO_STUCK)
+    if config.get("mag_enabled", True):
+        assert seen_flags & int(SampleFlags.MAG_STALE)
+
+
+def test_compiled_decode_of_known_bytes_matches_the_datasheet_scaling():
+    import drivers.icm20948 as mod
+
+    if mod._decode_c is None:
+        pytest.skip("drivers._imu_core not built")
+    bus = _BurstBus()
+    drv = Icm20948(bus, {}, sleep=lambda s: None)  # 500 dps, 4 g: 65.5 LSB/dps, 8192 LSB/g
+    drv.started = True
+    b = bytearray(23)
+    b[0:14] = b"".join(v.to_bytes(2, "big", signed=True) for v in (8192, -4096, 0, 655, 0,
+                                                                   -131, 3339))
+    b[14] = 0x01
+    b[15:21] = b"".join(v.to_bytes(2, "little", signed=True) for v in (100, -200, 300))
+    bus.burst = bytes(b)
+    s = ImuSample()
+    assert drv.read(s) == Status.OK
+    assert s.accel_m_s2 == pytest.approx([G0, -G0 / 2, 0.0], rel=1e-12)
+    assert s.gyro_rad_s == pytest.approx([math.radians(10.0), 0.0, -math.radians(2.0)],
+                                         rel=1e-12)
+    assert s.temp_c == pytest.approx(3339 / TEMP_SENS + TEMP_OFFSET_C, rel=1e-12)
+    # AK09916 axes (x, -y, -z) into the package frame, 0.15 uT/LSB
+    assert s.mag_nt == pytest.approx([100 * AK_UT_PER_LSB * 1000, 200 * AK_UT_PER_LSB * 1000,
+                                      -300 * AK_UT_PER_LSB * 1000], rel=1e-12)
+    assert s.has_mag and int(s.flags) == 0
