@@ -329,7 +329,12 @@ class ParamGuard:
         sealed copy when that is intact; ``scalar_unrepaired`` says when it was not)."""
         if not self._sealed:
             return 0
-        bad = int(Upset.STATE_SEAL) if self._state_crc() != self._seal else 0
+        if self._compiled:  # _state_crc inlined (the cyclic path: one Python frame less)
+            self.mk.covariance  # noqa: B018 (flushes a pending accumulated transition)
+            crc = _core.crc32c_many(self._state_bufs)
+        else:
+            crc = self._state_crc()
+        bad = int(Upset.STATE_SEAL) if crc != self._seal else 0
         sv = self.scalars.verify()
         if sv:
             bad |= Upset.SCALAR_SEAL

@@ -17,6 +17,7 @@ from __future__ import annotations
 import struct
 import sys
 import zlib
+from functools import partial
 from operator import attrgetter
 
 try:
@@ -73,14 +74,15 @@ class ScalarSeal:
             fmt += "?" if type(v) is bool else ("q" if type(v) is int else "d")
         self._st = struct.Struct(fmt)
         self._kinds = fmt[1:].encode()
+        if self._packer is not None:  # _pack(buf) as one C call (no Python frame)
+            self._pack = partial(self._packer, self.obj, self._paths, self._kinds)
         if len(getattr(self, "_sealed", b"")) != self._st.size:
             self._sealed = bytearray(self._st.size)
             self._now = bytearray(self._st.size)
 
     def _pack(self, buf: bytearray) -> None:
-        if self._packer is not None:  # the same bytes as struct below, in one call
-            self._packer(self.obj, self._paths, self._kinds, buf)
-            return
+        """The attributes into ``buf`` with struct (the reference; with the compiled
+        packer, :meth:`_build` shadows this by the same bytes packed in one call)."""
         v = self._get(self.obj)
         self._st.pack_into(buf, 0, *(v if len(self.names) > 1 else (v,)))
 
