@@ -54,9 +54,11 @@ frames are counted with collection on only inside ``exe.step`` and off inside th
 world's ``advance_to`` (C trampolines compiled at run time name the regions; callgrind's
 ``--toggle-collect``), so ``app_instr_per_frame`` is what the OBC runs: the executive, every
 task, the guard. Then as many frames again with a trampoline around each task and each
-part the profile names (``instr_per_frame``, inclusive, less the trampoline's own cost
-measured on an empty callback: ``tramp_instr_per_call``). No soak checks run. Needs
-valgrind and a C compiler.
+part named (``instr_per_frame``: inclusive counts per frame, less each call's trampoline,
+``tramp_instr_per_call``, and the wrappers of the parts called inside it,
+``wrapped_call_instr``, both calibrated on a no-op in the same run);
+``executive_and_rest`` is ``app_instr_per_frame`` less the tasks. No soak checks run.
+Needs valgrind and a C compiler; ~10 min on a loaded machine.
 """
 
 from __future__ import annotations
@@ -256,7 +258,7 @@ def _cg_library(d: Path) -> Path:
     import subprocess
     import sysconfig
 
-    names = list(_CG_TOGGLES) + ["hs_cg_empty"] + [f"hs_cg_{k}" for k in range(_CG_PARTS)]
+    names = list(_CG_TOGGLES) + [f"hs_cg_{k}" for k in range(_CG_PARTS)]
     body = "".join(
         f"__attribute__((noinline)) PyObject *{n}(PyObject *s, PyObject *const *a, Py_ssize_t n)"
         f" {{ PyObject *r = PyObject_Vectorcall(a[0], a + 1, n - 1, NULL);"
@@ -308,8 +310,8 @@ class _CgWrap:
 
         def run(*a):
             calls[k] += 1
-            if stack:
-                nested[stack[-1]] += 1
+            for j in stack:  # every enclosing part sees this call's wrapper
+                nested[j] += 1
             stack.append(k)
             try:
                 return t(fn, *a)
@@ -371,14 +373,15 @@ def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
         step_b = w.through("hs_cg_frame_b", exe.step)
         for _ in range(frames):
             step_b()
-        # the trampoline's own cost (inside a part's count), and a whole wrapped call's as
-        # the enclosing part sees it (cal2 - cal: 1000 wrapped no-ops less the bare loop)
-        empty = w.through("hs_cg_empty", lambda: None)
-        wrapped = w.part("calibration", lambda: None)
+        # calibration: 1000 bare calls of a no-op (cal), 1000 wrapped ones (cal2; the part
+        # "calibration" counts them from inside its trampoline)
+        def noop():
+            return None
+        wrapped = w.part("calibration", noop)
 
         def calibrate():
             for _ in range(1000):
-                empty()
+                noop()
 
         def calibrate2():
             for _ in range(1000):
@@ -429,8 +432,12 @@ def callgrind(warm_s: float, frames: int) -> dict:
             raise SystemExit(f"the callgrind child failed:\n{r.stderr[-3000:]}")
         child = json.loads(res.read_text())
         inc = _cg_inclusive(cg)
-    tramp = inc.get("hs_cg_empty", 0) / 1000.0
-    wrap = (inc.get("hs_cg_cal2", 0) - inc.get("hs_cg_cal", 0)) / 1000.0 + tramp
+    # per wrapped call: what the enclosing part sees beyond a bare call (wrap), and what
+    # the part's own count holds beyond the body (tramp: its trampoline's call of it)
+    kcal = next(k for k, v in child["names"].items() if v == "calibration")
+    bare = inc.get("hs_cg_cal", 0) / 1000.0
+    wrap = inc.get("hs_cg_cal2", 0) / 1000.0 - bare
+    tramp = max(inc.get(f"hs_cg_{kcal}", 0) / 1000.0 - bare, 0.0)
     n = child["frames"]
     parts, tasks = {}, 0.0
     top = set(child["names"][k] for k in child["names"]) & _TASK_NAMES
