@@ -8,8 +8,9 @@ C compiler is available the install still succeeds, flight.nav.mekf runs on its
 numpy backend (slower, same results; see docs/mekf.md), flight.fsw.param_guard on
 zlib's CRC-32 and numpy (slower, same detections), drivers.icm20948 on its Python
 decode (slower, the same samples) and hil.loop.emulation on its
-scalar Python RK4 (slower, bit-identical results). hil.world._orbit_core must not
-fuse multiply-adds (-ffp-contract=off) to stay bit-identical to the Python one.
+scalar Python RK4 (slower, bit-identical results). hil.world._orbit_core,
+flight.fsw._guard_core and drivers._imu_core must not fuse multiply-adds
+(-ffp-contract=off) to round as their Python references do.
 """
 
 import shutil
@@ -32,7 +33,8 @@ class BuildPyWithDialectHook(build_py):
 setup(py_modules=["halfsat_dialect_hook"], cmdclass={"build_py": BuildPyWithDialectHook},
       ext_modules=[Extension("flight.nav._mekf_core", ["flight/nav/_mekf_core.c"], optional=True,
                              extra_compile_args=["-ffp-contract=off"]),
-                   Extension("flight.fsw._guard_core", ["flight/fsw/_guard_core.c"], optional=True),
+                   Extension("flight.fsw._guard_core", ["flight/fsw/_guard_core.c"], optional=True,
+                             extra_compile_args=["-ffp-contract=off"]),
                    Extension("drivers._imu_core", ["drivers/_imu_core.c"], optional=True,
                              extra_compile_args=["-ffp-contract=off"]),
                    Extension("hil.world._orbit_core", ["hil/world/_orbit_core.c"], optional=True,

@@ -354,3 +354,59 @@ def test_guard_seal_and_parameter_crc_decisions_are_the_same_on_both_paths(seed)
         if kind in (0, 1):
             assert out[0][:2] == ((int(Upset.STATE_SEAL), 0) if kind == 0
                                   else (0, int(Upset.PARAM_CRC)))
+
+
+def test_unit_quaternion_and_motion_decisions_are_the_same_on_both_paths():
+    """unit_norm and motion_ok against ParamGuard's Python formulas, with values placed
+    on their thresholds (a rounding that differed would change a decision there)."""
+    rng = np.random.default_rng(7)
+    mk = _filter()
+    gcomp, gref = ParamGuard(mk), ParamGuard(mk, compiled=False)
+    q0 = mk.q.copy()
+    decisions = set()
+    for _ in range(400):
+        u = rng.normal(size=4)
+        u /= np.linalg.norm(u)
+        eps = 1e-6 * (1.0 + float(rng.choice([-1, 1])) * float(rng.uniform(0, 1e-9)))
+        scale = np.sqrt(1.0 + float(rng.choice([-1, 1])) * eps) if rng.random() < 0.8 \
+            else float(rng.choice([np.nan, np.inf, 1.0]))
+        mk.q[:] = u * scale
+        a, b = gcomp.unit_quaternion(), gref.unit_quaternion()
+        assert a == b
+        decisions.add(a)
+    mk.q[:] = q0
+    assert decisions == {0, int(Upset.NON_UNIT_Q)}
+    decisions = set()
+    xs = mk._xs[0:6]
+    x_saved = xs.copy()
+    for _ in range(400):
+        xs[:] = x_saved
+        dt = float(rng.uniform(1e-3, 2e-2))
+        gcomp.motion_begin()
+        gref.motion_begin()
+        a_max = gcomp._a_max
+        lv, lr = 2.0 * a_max * dt + 1e-6, a_max * dt * dt + 1e-6
+        dv = rng.normal(size=3)
+        dv *= lv / np.linalg.norm(dv) * (1.0 + float(rng.normal()) * 1e-15)
+        dr = rng.normal(size=3)
+        dr *= lr / np.linalg.norm(dr) * (1.0 + float(rng.normal()) * 1e-15)
+        xs[3:6] = x_saved[3:6] + dv
+        xs[0:3] = x_saved[0:3] + x_saved[3:6] * dt + dr
+        mk.t_s += dt
+        a, b = gcomp.motion_plausible(), gref.motion_plausible()
+        mk.t_s -= dt
+        assert a == b
+        decisions.add(a)
+    xs[:] = x_saved
+    assert decisions == {0, int(Upset.IMPLAUSIBLE_MOTION)}
+
+
+def test_unit_norm_and_motion_ok_reject_misuse():
+    with pytest.raises(ValueError):
+        gc.unit_norm(np.zeros(3), 1e-6)
+    with pytest.raises(ValueError):
+        gc.motion_ok(np.zeros(6), np.zeros(5), 0.01, 1.0)
+    with pytest.raises(ValueError):
+        gc.motion_ok(np.zeros(6, dtype=np.float32), np.zeros(6), 0.01, 1.0)
+    with pytest.raises(TypeError):
+        gc.motion_ok(np.zeros(6), np.zeros(6), "dt", 1.0)

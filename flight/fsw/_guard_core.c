@@ -43,6 +43,15 @@
  *     of a C-contiguous square float64 P; the numpy formulation it replaces
  *     is kept beside the call in flight/fsw/param_guard.py.
  *
+ * unit_norm(q, tol) -> bool
+ *     ``abs(q0 q0 + q1 q1 + q2 q2 + q3 q3 - 1) <= tol`` for a float64 buffer of 4 (False
+ *     for NaN), summed in this order as the Python reference in param_guard.py.
+ * motion_ok(rv0, rv1, dt, a) -> bool
+ *     ParamGuard.motion_plausible's bound on two float64 buffers of 6 (r then v, before
+ *     and after a propagate): ``|v1 - v0|^2 <= (2 a dt + 1e-6)^2`` and
+ *     ``|r1 - r0 - v0 dt|^2 <= (a dt dt + 1e-6)^2``, each operation in the Python
+ *     reference's order (the module is built with -ffp-contract=off: no fused
+ *     multiply-adds, so every rounding is the reference's and so is each decision).
  * Misuse (wrong type, shape, not contiguous) raises TypeError/ValueError.
  * Nothing is allocated but the returned integer (pack_scalars: the transient
  * references of a dotted path's intermediate objects, none kept).
@@ -408,6 +417,70 @@ fail:
     return NULL;
 }
 
+/* a C-contiguous float64 buffer of exactly ``n`` elements; -1 with the exception set */
+static int get_doubles(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *what)
+{
+    if (PyObject_GetBuffer(obj, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    if (v->itemsize != 8 || v->format == NULL || strcmp(v->format, "d") != 0
+        || v->len != 8 * n) {
+        PyBuffer_Release(v);
+        PyErr_Format(PyExc_ValueError, "%s: a float64 buffer of %zd", what, n);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *py_unit_norm(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "unit_norm(q, tol)");
+        return NULL;
+    }
+    double tol = PyFloat_AsDouble(args[1]);
+    if (tol == -1.0 && PyErr_Occurred())
+        return NULL;
+    Py_buffer v;
+    if (get_doubles(args[0], &v, 4, "unit_norm") < 0)
+        return NULL;
+    const double *q = (const double *)v.buf;
+    const double n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    PyBuffer_Release(&v);
+    return PyBool_FromLong(fabs(n2 - 1.0) <= tol);
+}
+
+static PyObject *py_motion_ok(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "motion_ok(rv0, rv1, dt, a)");
+        return NULL;
+    }
+    const double dt = PyFloat_AsDouble(args[2]);
+    if (dt == -1.0 && PyErr_Occurred())
+        return NULL;
+    const double a = PyFloat_AsDouble(args[3]);
+    if (a == -1.0 && PyErr_Occurred())
+        return NULL;
+    Py_buffer b0, b1;
+    if (get_doubles(args[0], &b0, 6, "motion_ok") < 0)
+        return NULL;
+    if (get_doubles(args[1], &b1, 6, "motion_ok") < 0) {
+        PyBuffer_Release(&b0);
+        return NULL;
+    }
+    const double *x0 = (const double *)b0.buf, *x1 = (const double *)b1.buf;
+    const double lv = 2.0 * a * dt + 1e-6, lr = a * dt * dt + 1e-6;
+    double d[3], e[3];
+    for (int i = 0; i < 3; i++) {
+        d[i] = x1[3 + i] - x0[3 + i];
+        e[i] = x1[i] - x0[i] - x0[3 + i] * dt;
+    }
+    PyBuffer_Release(&b0);
+    PyBuffer_Release(&b1);
+    return PyBool_FromLong(d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= lv * lv
+                           && e[0] * e[0] + e[1] * e[1] + e[2] * e[2] <= lr * lr);
+}
+
 static PyMethodDef methods[] = {
     {"crc32c", (PyCFunction)(void (*)(void))py_crc32c, METH_FASTCALL,
      "crc32c(buffer, crc=0) -> int: CRC-32C of a contiguous buffer, continuing from crc."},
@@ -419,6 +492,10 @@ static PyMethodDef methods[] = {
      "crc32c_many(buffers, crc=0) -> int: crc32c over a tuple of buffers in order."},
     {"pack_scalars", (PyCFunction)(void (*)(void))py_pack_scalars, METH_FASTCALL,
      "pack_scalars(obj, paths, kinds, out): attributes packed as struct '=' + kinds."},
+    {"unit_norm", (PyCFunction)(void (*)(void))py_unit_norm, METH_FASTCALL,
+     "unit_norm(q, tol) -> bool: | |q|^2 - 1 | <= tol for 4 float64."},
+    {"motion_ok", (PyCFunction)(void (*)(void))py_motion_ok, METH_FASTCALL,
+     "motion_ok(rv0, rv1, dt, a) -> bool: ParamGuard.motion_plausible's kinematic bound."},
     {"covariance_symmetry", (PyCFunction)(void (*)(void))py_covariance_symmetry, METH_FASTCALL,
      "covariance_symmetry(P, tol) -> 0 symmetric, 1 not finite, 2 asymmetric beyond tol."},
     {NULL, NULL, 0, NULL}};

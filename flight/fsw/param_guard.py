@@ -248,6 +248,8 @@ class ParamGuard:
         self._xs_rv = mk._xs[0:6]  # view: r, v
         self._rv0 = np.zeros(6)
         self._t0 = 0.0
+        self._q_mv, self._rv_mv, self._rv0_mv = (memoryview(mk.q), memoryview(self._xs_rv),
+                                                 memoryview(self._rv0))
         # largest inertial acceleration: the accelerometer's plausible range plus gravity
         self._a_max = float(np.sqrt(mk._max_f2)) + G_MAX_M_S2
         self._xgt = np.zeros(n, dtype=bool)
@@ -347,6 +349,10 @@ class ParamGuard:
         the previous operation (after its work, before its exit seal, where the seal
         cannot see it) is caught before the next operation renormalises it into a wrong
         attitude. Four multiplications, no allocation."""
+        if self._compiled:  # the same sum and test in one call
+            if _core.unit_norm(self._q_mv, 1e-6):
+                return 0
+            return self._count(int(Upset.NON_UNIT_Q))
         q = self.mk.q
         q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
         if abs(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3 - 1.0) <= 1e-6:
@@ -356,7 +362,7 @@ class ParamGuard:
     def motion_begin(self) -> None:
         """Before a propagate: the position, velocity and time it starts from (copied into
         preallocated scratch)."""
-        np.copyto(self._rv0, self._xs_rv)
+        self._rv0_mv[:] = self._rv_mv  # (np.copyto, without its ~3k instructions)
         self._t0 = self.mk.t_s
 
     def motion_plausible(self) -> int:
@@ -373,6 +379,10 @@ class ParamGuard:
         dt = mk.t_s - self._t0
         if not dt > 0.0:
             return 0
+        if self._compiled:  # the same bounds, each rounding as below, in one call
+            if _core.motion_ok(self._rv0_mv, self._rv_mv, dt, self._a_max):
+                return 0
+            return self._count(int(Upset.IMPLAUSIBLE_MOTION))
         r0, r1, r2, v0, v1, v2 = self._rv0.tolist()
         x0, x1, x2, u0, u1, u2 = self._xs_rv.tolist()
         a = self._a_max
