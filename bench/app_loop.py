@@ -44,8 +44,10 @@ own scalar seal, the telemetry's packing and sending, the Earth orientation of
 the snapshot, the executive's integrity check. ``--split-clock cpu`` (default)
 times with this thread's CPU time (``time.thread_time_ns``), which a loaded machine
 distorts far less than the wall clock (preemption is left out; cache and
-frequency effects are not); each timer costs ~0.5 us (a system call), so this
-profile is slower than the timed runs by ~0.5 us per timed call.
+frequency effects are not); each timer read is a system call (~0.5 us idle, ~1.7 us
+at load 20 here), so the profile carries that cost: ``timer_us_per_frame`` estimates it
+(the timed calls per frame times two reads, at ``timer_cost_us`` measured in the same run)
+and ``app_frame_us_less_timers`` is the App's figure without it.
 
 ``--callgrind`` (instead of the timed runs): the App's load-independent cost, in
 instructions per frame, under ``valgrind --tool=callgrind`` (this script runs itself
@@ -102,11 +104,14 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
     # out) or the wall clock
     clock = time.thread_time_ns if split_clock == "cpu" else time.perf_counter_ns
     acc: dict[str, int] = {}
+    ncalls = [0, 0]  # timed calls: the App's (tasks and details), the world's
     if split is not None:
         def timed(name, fn):
             acc[name] = 0
+            k = 1 if name == "world_advance" else 0
 
             def run(*a):
+                ncalls[k] += 1
                 t = clock()
                 try:
                     return fn(*a)
@@ -117,7 +122,7 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
             t.fn = timed(t.name, t.fn)
         world.advance_to = timed("world_advance", world.advance_to)
         acc["soak_checks"] = 0
-        detail = _time_details(app, clock)
+        detail = _time_details(app, clock, ncalls)
     hz = app.cfg["executive"]["frame_rate_hz"]
     n = int(round(sim_s * hz))
     per_s = int(round(hz))
@@ -153,6 +158,13 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
         split["executive_and_rest"] = loop_ns / 1000.0 / n - sum(split.values())
         split["app_frame"] = loop_ns / 1000.0 / n - split["world_advance"] - split["soak_checks"]
         split["detail"] = detail.finish(n)
+        # the timers' own cost inside the App's figure: two clock reads per timed App call,
+        # one per world call (the other is inside world_advance), at this run's clock cost
+        import timeit
+
+        c_us = statistics.median(timeit.repeat(clock, number=20000, repeat=5)) / 20000 * 1e6
+        split["timer_cost_us"] = c_us
+        split["timer_us_per_frame"] = (2 * ncalls[0] + ncalls[1]) * c_us / n
     return out
 
 
@@ -160,15 +172,17 @@ class _Details:
     """Timers inside the tasks (guard seals and checks, telemetry packing, Earth orientation),
     installed for one split run and removed by :meth:`finish` (us per frame)."""
 
-    def __init__(self, clock) -> None:
+    def __init__(self, clock, ncalls: list | None = None) -> None:
         self.clock, self.acc, self.undo = clock, {}, []
+        self.ncalls = ncalls if ncalls is not None else [0, 0]  # (App, world) timed calls
 
     def wrap(self, owner, attr: str, name: str) -> None:
-        fn, acc, clock = getattr(owner, attr), self.acc, self.clock
+        fn, acc, clock, ncalls = getattr(owner, attr), self.acc, self.clock, self.ncalls
         acc[name] = 0
         had = attr in getattr(owner, "__dict__", {})
 
         def run(*a, **k):
+            ncalls[0] += 1
             t = clock()
             try:
                 return fn(*a, **k)
@@ -199,12 +213,12 @@ class _Details:
         return {k: v / 1000.0 / n for k, v in self.acc.items()}
 
 
-def _time_details(app, clock) -> _Details:
+def _time_details(app, clock, ncalls: list) -> _Details:
     """The parts of guard_check / guard_seal / nav_snapshot / telemetry the profile names.
     ``ParamGuard`` is wrapped on its class (a rebuilt filter gets a new guard)."""
     from flight.fsw.param_guard import ParamGuard
 
-    d = _Details(clock)
+    d = _Details(clock, ncalls)
     d.wrap(ParamGuard, "verify", "guard_check.state_seal_verify")  # state CRC + filter scalars
     d.wrap(ParamGuard, "check", "guard_check.param_crc")
     d.wrap(ParamGuard, "time_plausible", "guard_check.time_check")
@@ -520,6 +534,13 @@ def main(argv=None) -> dict:
         detail = split.pop("detail")
         out["split_clock"] = args.split_clock
         out["app_frame_us"] = round(split.pop("app_frame"), 1)
+        out["timer_cost_us"] = round(split.pop("timer_cost_us"), 3)
+        tu = split.pop("timer_us_per_frame")
+        out["timer_us_per_frame"] = round(tu, 1)
+        out["app_frame_us_less_timers"] = round(out["app_frame_us"] - tu, 1)
+        out["app_frame_us_runs"] = [round(x["app_frame"], 1) for x in splits]
+        out["app_frame_us_less_timers_runs"] = [round(x["app_frame"] - x["timer_us_per_frame"], 1)
+                                                for x in splits]
         out["split_us_per_frame"] = {k: round(v, 1) for k, v in
                                      sorted(split.items(), key=lambda kv: -kv[1])}
         out["detail_us_per_frame"] = {k: round(v, 2) for k, v in sorted(detail.items())}
