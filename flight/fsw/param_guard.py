@@ -39,13 +39,16 @@ the seal and is seen at the next operation or frame start; only a flip inside an
 operation (after its entry check, before its exit seal) is sealed, and is left to the
 invariants. The App does this (``_filter_enter`` / ``_filter_leave``).
 
-The parameter CRC is zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926
-for "123456789"). The state seal, ~14 kB twice per 100 Hz frame, is CRC-32C
-(Castagnoli, RFC 3720) on the CPU's CRC instruction
-(:func:`flight.fsw._guard_core.crc32c`, ~1.9 us instead of zlib's ~6.8 us on this
-machine) where the extension is built and the CPU has it, else zlib's CRC-32:
-both detect every burst of up to 32 flipped bits, and a seal is only ever
-compared with one computed by the same function in the same process. The
+The state seal, ~14 kB three times per 100 Hz frame, and the parameter CRC are CRC-32C
+(Castagnoli, RFC 3720) on the CPU's CRC instruction where the extension is built and
+the CPU has it: one :func:`flight.fsw._guard_core.crc32c_many` call over memoryviews of
+the filter's arrays held since construction (the filter writes them in place), three
+interleaved streams on the covariance (issue 25), and the scalars packed by
+:func:`flight.fsw._guard_core.pack_scalars`; else (``ParamGuard(mk, compiled=False)``, the
+reference) zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926 for "123456789")
+over the same bytes packed by ``struct``. Both detect every burst of up to 32 flipped
+bits, and a seal is only ever compared with one computed by the same function in the
+same process; tests/test_guard_core.py compares the two paths' decisions on random flips. The
 covariance symmetry check is one compiled pass (:func:`flight.fsw._guard_core.covariance_symmetry`,
 ~1.5 us) with the numpy formulation it replaces as the fallback.
 Cyclic calls allocate nothing but the small integers they return (preallocated
