@@ -410,3 +410,35 @@ def test_unit_norm_and_motion_ok_reject_misuse():
         gc.motion_ok(np.zeros(6, dtype=np.float32), np.zeros(6), 0.01, 1.0)
     with pytest.raises(TypeError):
         gc.motion_ok(np.zeros(6), np.zeros(6), "dt", 1.0)
+
+
+def test_compiled_guard_calls_allocate_nothing_per_call():
+    """The cyclic calls on the compiled path (issue 25): state seal verify and seal, the
+    parameter CRC, the unit-q and motion checks, a scalar seal's verify and seal."""
+    from tests.alloc import measure
+
+    mk = _filter()
+    g = ParamGuard(mk)
+    assert g._compiled
+
+    def cycle():
+        g.seal()
+        g.verify()
+        g.check()
+        g.unit_quaternion()
+        g.motion_begin()
+        g.motion_plausible()
+
+    net, peak = measure(cycle, 2000)
+    assert net <= 64 and peak <= 512, (net, peak)
+    o = _Deep()
+    from flight.fsw.param_guard import ScalarSeal
+
+    s = ScalarSeal(o, ("inner.t", "inner.k", "inner.flag", "x"))
+
+    def cycle2():
+        s.seal()
+        s.verify()
+
+    net, peak = measure(cycle2, 2000)
+    assert net <= 64 and peak <= 512, (net, peak)
