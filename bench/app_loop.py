@@ -44,8 +44,23 @@ own scalar seal, the telemetry's packing and sending, the Earth orientation of
 the snapshot, the executive's integrity check. ``--split-clock cpu`` (default)
 times with this thread's CPU time (``time.thread_time_ns``), which a loaded machine
 distorts far less than the wall clock (preemption is left out; cache and
-frequency effects are not); each timer costs ~0.5 us (a system call), so this
-profile is slower than the timed runs by ~0.5 us per timed call.
+frequency effects are not); each timer read is a system call (~0.5 us idle, ~1.7 us
+at load 20 here), so the profile carries that cost: ``timer_us_per_frame`` estimates it
+(the timed calls per frame times two reads, at ``timer_cost_us`` measured in the same run)
+and ``app_frame_us_less_timers`` is the App's figure without it.
+
+``--callgrind`` (instead of the timed runs): the App's load-independent cost, in
+instructions per frame, under ``valgrind --tool=callgrind`` (this script runs itself
+under it). After ``--cg-warm-s`` simulated seconds (the filter converged), ``--cg-frames``
+frames are counted with collection on only inside ``exe.step`` and off inside the
+world's ``advance_to`` (C trampolines compiled at run time name the regions; callgrind's
+``--toggle-collect``), so ``app_instr_per_frame`` is what the OBC runs: the executive, every
+task, the guard. Then as many frames again with a trampoline around each task and each
+part named (``instr_per_frame``: inclusive counts per frame, less each call's trampoline,
+``tramp_instr_per_call``, and the wrappers of the parts called inside it,
+``wrapped_call_instr``, both calibrated on a no-op in the same run);
+``executive_and_rest`` is ``app_instr_per_frame`` less the tasks. No soak checks run.
+Needs valgrind and a C compiler; ~10 min on a loaded machine.
 """
 
 from __future__ import annotations
@@ -89,11 +104,14 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
     # out) or the wall clock
     clock = time.thread_time_ns if split_clock == "cpu" else time.perf_counter_ns
     acc: dict[str, int] = {}
+    ncalls = [0, 0]  # timed calls: the App's (tasks and details), the world's
     if split is not None:
         def timed(name, fn):
             acc[name] = 0
+            k = 1 if name == "world_advance" else 0
 
             def run(*a):
+                ncalls[k] += 1
                 t = clock()
                 try:
                     return fn(*a)
@@ -104,7 +122,7 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
             t.fn = timed(t.name, t.fn)
         world.advance_to = timed("world_advance", world.advance_to)
         acc["soak_checks"] = 0
-        detail = _time_details(app, clock)
+        detail = _time_details(app, clock, ncalls)
     hz = app.cfg["executive"]["frame_rate_hz"]
     n = int(round(sim_s * hz))
     per_s = int(round(hz))
@@ -140,6 +158,13 @@ def _app_run(scn, sim_s: float, work: Path, split: dict | None = None,
         split["executive_and_rest"] = loop_ns / 1000.0 / n - sum(split.values())
         split["app_frame"] = loop_ns / 1000.0 / n - split["world_advance"] - split["soak_checks"]
         split["detail"] = detail.finish(n)
+        # the timers' own cost inside the App's figure: two clock reads per timed App call,
+        # one per world call (the other is inside world_advance), at this run's clock cost
+        import timeit
+
+        c_us = statistics.median(timeit.repeat(clock, number=20000, repeat=5)) / 20000 * 1e6
+        split["timer_cost_us"] = c_us
+        split["timer_us_per_frame"] = (2 * ncalls[0] + ncalls[1]) * c_us / n
     return out
 
 
@@ -147,15 +172,17 @@ class _Details:
     """Timers inside the tasks (guard seals and checks, telemetry packing, Earth orientation),
     installed for one split run and removed by :meth:`finish` (us per frame)."""
 
-    def __init__(self, clock) -> None:
+    def __init__(self, clock, ncalls: list | None = None) -> None:
         self.clock, self.acc, self.undo = clock, {}, []
+        self.ncalls = ncalls if ncalls is not None else [0, 0]  # (App, world) timed calls
 
     def wrap(self, owner, attr: str, name: str) -> None:
-        fn, acc, clock = getattr(owner, attr), self.acc, self.clock
+        fn, acc, clock, ncalls = getattr(owner, attr), self.acc, self.clock, self.ncalls
         acc[name] = 0
         had = attr in getattr(owner, "__dict__", {})
 
         def run(*a, **k):
+            ncalls[0] += 1
             t = clock()
             try:
                 return fn(*a, **k)
@@ -186,12 +213,12 @@ class _Details:
         return {k: v / 1000.0 / n for k, v in self.acc.items()}
 
 
-def _time_details(app, clock) -> _Details:
+def _time_details(app, clock, ncalls: list) -> _Details:
     """The parts of guard_check / guard_seal / nav_snapshot / telemetry the profile names.
     ``ParamGuard`` is wrapped on its class (a rebuilt filter gets a new guard)."""
     from flight.fsw.param_guard import ParamGuard
 
-    d = _Details(clock)
+    d = _Details(clock, ncalls)
     d.wrap(ParamGuard, "verify", "guard_check.state_seal_verify")  # state CRC + filter scalars
     d.wrap(ParamGuard, "check", "guard_check.param_crc")
     d.wrap(ParamGuard, "time_plausible", "guard_check.time_check")
@@ -233,6 +260,221 @@ def _median_split(splits: list[dict]) -> dict:
     return out
 
 
+_CG_PARTS = 40  # trampolines for the per-part counts
+_CG_TOGGLES = ("hs_cg_frame_a", "hs_cg_frame_b", "hs_cg_world", "hs_cg_cal", "hs_cg_cal2")
+
+
+def _cg_library(d: Path) -> Path:
+    """Compile the trampolines, a CPython extension module ``_cg_tramp`` in ``d``: each
+    ``name(fn, *args)`` returns ``fn(*args)`` from a C function of that name, for the
+    regions callgrind toggles collection on (``_CG_TOGGLES``) and ``hs_cg_<k>`` per
+    profiled part (their inclusive counts)."""
+    import subprocess
+    import sysconfig
+
+    names = list(_CG_TOGGLES) + [f"hs_cg_{k}" for k in range(_CG_PARTS)]
+    body = "".join(
+        f"__attribute__((noinline)) PyObject *{n}(PyObject *s, PyObject *const *a, Py_ssize_t n)"
+        f" {{ PyObject *r = PyObject_Vectorcall(a[0], a + 1, n - 1, NULL);"
+        f" __asm__ volatile(\"\"); return r; }}\n" for n in names)
+    table = "".join(f'{{"{n}", (PyCFunction)(void (*)(void)){n}, METH_FASTCALL, NULL}},\n'
+                    for n in names)
+    src = d / "_cg_tramp.c"
+    src.write_text('#define PY_SSIZE_T_CLEAN\n#include <Python.h>\n' + body
+                   + "static PyMethodDef m[] = {\n" + table + "{NULL, NULL, 0, NULL}};\n"
+                   "static struct PyModuleDef md = {PyModuleDef_HEAD_INIT, \"_cg_tramp\", NULL,"
+                   " -1, m};\nPyMODINIT_FUNC PyInit__cg_tramp(void) { return PyModule_Create(&md); }\n")
+    lib = d / ("_cg_tramp" + sysconfig.get_config_var("EXT_SUFFIX"))
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    subprocess.run([cc, "-O1", "-fno-optimize-sibling-calls", "-shared", "-fPIC",
+                    "-I", sysconfig.get_paths()["include"], "-o", str(lib), str(src)], check=True)
+    return lib
+
+
+class _CgWrap:
+    """Calls of Python callables through named C trampolines (the child's side)."""
+
+    def __init__(self, lib: Path) -> None:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("_cg_tramp", lib)
+        self.lib = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(self.lib)
+        self.names: dict[int, str] = {}
+        self.calls: dict[int, int] = {}
+        self.nested: dict[int, int] = {}  # calls of other parts made inside each part
+        self._stack: list[int] = []
+
+    def through(self, tramp: str, fn):
+        """``fn`` called through trampoline ``tramp`` (positional arguments and result kept)."""
+        t = getattr(self.lib, tramp)
+
+        def call(*a):
+            return t(fn, *a)
+        return call
+
+    def part(self, name: str, fn):
+        k = len(self.names)
+        if k >= _CG_PARTS:
+            raise RuntimeError("more profiled parts than trampolines")
+        self.names[k] = name
+        self.calls[k] = self.nested[k] = 0
+        t = getattr(self.lib, f"hs_cg_{k}")
+        calls, nested, stack = self.calls, self.nested, self._stack
+
+        def run(*a):
+            calls[k] += 1
+            for j in stack:  # every enclosing part sees this call's wrapper
+                nested[j] += 1
+            stack.append(k)
+            try:
+                return t(fn, *a)
+            finally:
+                stack.pop()
+        return run
+
+
+_TASK_NAMES = {"guard_check", "imu_read", "propagate", "gps_read", "gps_update", "attitude",
+               "nav_snapshot", "telemetry", "health", "checkpoint", "guard_seal"}
+
+
+def _cg_child(lib: Path, warm_s: float, frames: int, out: Path) -> None:
+    """Under callgrind: the App warmed up, then counted frames (see the module docstring)."""
+    from hil.faults.common import build_app
+    from hil.loop.emulation import StreamingOrbitWorld
+    from hil.world.scenario import load_scenario
+
+    from flight.fsw.param_guard import ParamGuard
+
+    w = _CgWrap(lib)
+    scn = load_scenario("paper")
+    sim_s = warm_s + 2.0 * frames / 100.0 + 2.0
+    with tempfile.TemporaryDirectory() as d:
+        app, world, link, _key = build_app(scn, sim_s, Path(d), run_index=3,
+                                           world_cls=StreamingOrbitWorld)
+        link.keep = False
+        exe = app.exe
+        hz = app.cfg["executive"]["frame_rate_hz"]
+        exe.start(app.clock.now_ns())
+        for _ in range(int(round(warm_s * hz))):
+            exe.step()
+        world.advance_to = w.through("hs_cg_world", world.advance_to)
+        step_a = w.through("hs_cg_frame_a", exe.step)
+        for _ in range(frames):
+            step_a()
+        # the breakdown: every task and the parts inside them, each through a trampoline
+        for t in exe.tasks:
+            t.fn = w.part(t.name, t.fn)
+        for attr in ("verify", "check", "time_plausible", "invariants", "rate_plausible", "seal",
+                     "unit_quaternion", "motion_begin", "motion_plausible"):
+            setattr(ParamGuard, attr, w.part(f"guard.{attr}", getattr(ParamGuard, attr)))
+        if app._app_seal is not None:
+            for attr in ("verify", "seal"):
+                setattr(app._app_seal, attr, w.part(f"app_seal.{attr}",
+                                                    getattr(app._app_seal, attr)))
+        g = app.guard
+        g._state_crc = w.part("guard.state_crc", g._state_crc)
+        for attr in ("verify", "seal"):
+            setattr(g.scalars, attr, w.part(f"guard.scalars.{attr}", getattr(g.scalars, attr)))
+        mk = app.mekf
+        for attr in ("propagate", "_flush"):
+            setattr(mk, attr, w.part(f"mekf.{attr}", getattr(mk, attr)))
+        exe._check_integrity = w.part("executive.integrity_check", exe._check_integrity)
+        app.imu.read = w.part("imu.driver_read", app.imu.read)
+        world.bus.read_block = w.part("imu.bus_read_block (emulated)", world.bus.read_block)
+        app._gyro_check = w.part("imu.gyro_check", app._gyro_check)
+        app.att_meas.push_accel = w.part("imu.push_accel", app.att_meas.push_accel)
+        step_b = w.through("hs_cg_frame_b", exe.step)
+        for _ in range(frames):
+            step_b()
+        # calibration: 1000 bare calls of a no-op (cal), 1000 wrapped ones (cal2; the part
+        # "calibration" counts them from inside its trampoline)
+        def noop():
+            return None
+        wrapped = w.part("calibration", noop)
+
+        def calibrate():
+            for _ in range(1000):
+                noop()
+
+        def calibrate2():
+            for _ in range(1000):
+                wrapped()
+        w.through("hs_cg_cal", calibrate)()
+        w.through("hs_cg_cal2", calibrate2)()
+        bad = app.counters["upsets_detected"]
+        app.shutdown()
+    out.write_text(json.dumps({"names": w.names, "calls": w.calls, "nested": w.nested,
+                               "frames": frames,
+                               "upsets_detected": bad}))
+
+
+def _cg_inclusive(cg_out: Path) -> dict[str, int]:
+    """Inclusive instruction counts of the trampolines (``callgrind_annotate --inclusive``)."""
+    import re
+    import subprocess
+
+    txt = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100",
+                          str(cg_out)], check=True, capture_output=True, text=True).stdout
+    out: dict[str, int] = {}
+    for line in txt.splitlines():
+        m = re.match(r"\s*([\d,]+)\s.*?\b(hs_cg_\w+)\b", line)
+        if m:
+            out[m.group(2)] = max(out.get(m.group(2), 0), int(m.group(1).replace(",", "")))
+    return out
+
+
+def callgrind(warm_s: float, frames: int) -> dict:
+    """Run this script's child under callgrind; instructions per frame (one JSON)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("valgrind") is None:
+        raise SystemExit("--callgrind needs valgrind")
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        lib = _cg_library(d)
+        res, cg = d / "child.json", d / "callgrind.out"
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}",
+               *(f"--toggle-collect={n}" for n in _CG_TOGGLES),
+               sys.executable, str(Path(__file__).resolve()), "--_cg-child", str(lib),
+               str(warm_s), str(frames), str(res)]
+        r = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           env={**os.environ, "PYTHONHASHSEED": "0"})
+        if r.returncode:
+            raise SystemExit(f"the callgrind child failed:\n{r.stderr[-3000:]}")
+        child = json.loads(res.read_text())
+        inc = _cg_inclusive(cg)
+    # per wrapped call: what the enclosing part sees beyond a bare call (wrap), and what
+    # the part's own count holds beyond the body (tramp: its trampoline's call of it)
+    kcal = next(k for k, v in child["names"].items() if v == "calibration")
+    bare = inc.get("hs_cg_cal", 0) / 1000.0
+    wrap = inc.get("hs_cg_cal2", 0) / 1000.0 - bare
+    tramp = max(inc.get(f"hs_cg_{kcal}", 0) / 1000.0 - bare, 0.0)
+    n = child["frames"]
+    parts, tasks = {}, 0.0
+    top = set(child["names"][k] for k in child["names"]) & _TASK_NAMES
+    for k, name in child["names"].items():
+        c = child["calls"][k]
+        if c and name != "calibration":
+            # own trampoline out, and the wrappers of the parts called inside it
+            v = (inc.get(f"hs_cg_{k}", 0) - tramp * c - wrap * child["nested"][k]) / n
+            parts[name] = round(v)
+            if name in top:
+                tasks += v
+    parts["executive_and_rest"] = round(inc.get("hs_cg_frame_a", 0) / n - tasks)
+    return {"bench": "app_loop --callgrind", "warm_s": warm_s, "frames": n,
+            "app_instr_per_frame": round(inc.get("hs_cg_frame_a", 0) / n),
+            "instrumented_frame_instr": round(inc.get("hs_cg_frame_b", 0) / n),
+            "tramp_instr_per_call": round(tramp), "wrapped_call_instr": round(wrap),
+            "calls_per_frame": {child["names"][k]: round(c / n, 3)
+                                for k, c in child["calls"].items()},
+            "instr_per_frame": dict(sorted(parts.items(), key=lambda kv: -kv[1])),
+            "upsets_detected": child["upsets_detected"],
+            "load_avg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-s", type=float, default=300.0, help="simulated seconds per run")
@@ -240,7 +482,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-split", action="store_true", help="skip the per-task split runs")
     ap.add_argument("--split-clock", choices=("cpu", "wall"), default="cpu",
                     help="the split's timers: thread CPU time (default) or wall time")
+    ap.add_argument("--callgrind", action="store_true",
+                    help="instructions per frame under valgrind instead of the timed runs")
+    ap.add_argument("--cg-warm-s", type=float, default=40.0)
+    ap.add_argument("--cg-frames", type=int, default=1000)
+    ap.add_argument("--_cg-child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args._cg_child:
+        lib, warm, frames, res = args._cg_child
+        _cg_child(Path(lib), float(warm), int(frames), Path(res))
+        return {}
+    if args.callgrind:
+        return callgrind(args.cg_warm_s, args.cg_frames)
     from hil.world.scenario import load_scenario
 
     scn = load_scenario("paper")
@@ -281,6 +534,13 @@ def main(argv=None) -> dict:
         detail = split.pop("detail")
         out["split_clock"] = args.split_clock
         out["app_frame_us"] = round(split.pop("app_frame"), 1)
+        out["timer_cost_us"] = round(split.pop("timer_cost_us"), 3)
+        tu = split.pop("timer_us_per_frame")
+        out["timer_us_per_frame"] = round(tu, 1)
+        out["app_frame_us_less_timers"] = round(out["app_frame_us"] - tu, 1)
+        out["app_frame_us_runs"] = [round(x["app_frame"], 1) for x in splits]
+        out["app_frame_us_less_timers_runs"] = [round(x["app_frame"] - x["timer_us_per_frame"], 1)
+                                                for x in splits]
         out["split_us_per_frame"] = {k: round(v, 1) for k, v in
                                      sorted(split.items(), key=lambda kv: -kv[1])}
         out["detail_us_per_frame"] = {k: round(v, 2) for k, v in sorted(detail.items())}
@@ -289,4 +549,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    _out = main()
+    if _out:
+        print(json.dumps(_out))

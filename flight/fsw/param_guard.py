@@ -39,13 +39,16 @@ the seal and is seen at the next operation or frame start; only a flip inside an
 operation (after its entry check, before its exit seal) is sealed, and is left to the
 invariants. The App does this (``_filter_enter`` / ``_filter_leave``).
 
-The parameter CRC is zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926
-for "123456789"). The state seal, ~14 kB twice per 100 Hz frame, is CRC-32C
-(Castagnoli, RFC 3720) on the CPU's CRC instruction
-(:func:`flight.fsw._guard_core.crc32c`, ~1.9 us instead of zlib's ~6.8 us on this
-machine) where the extension is built and the CPU has it, else zlib's CRC-32:
-both detect every burst of up to 32 flipped bits, and a seal is only ever
-compared with one computed by the same function in the same process. The
+The state seal, ~14 kB three times per 100 Hz frame, and the parameter CRC are CRC-32C
+(Castagnoli, RFC 3720) on the CPU's CRC instruction where the extension is built and
+the CPU has it: one :func:`flight.fsw._guard_core.crc32c_many` call over memoryviews of
+the filter's arrays held since construction (the filter writes them in place), three
+interleaved streams on the covariance (issue 25), and the scalars packed by
+:func:`flight.fsw._guard_core.pack_scalars`; else (``ParamGuard(mk, compiled=False)``, the
+reference) zlib's CRC-32 (ISO-HDLC polynomial, check value 0xCBF43926 for "123456789")
+over the same bytes packed by ``struct``. Both detect every burst of up to 32 flipped
+bits, and a seal is only ever compared with one computed by the same function in the
+same process; tests/test_guard_core.py compares the two paths' decisions on random flips. The
 covariance symmetry check is one compiled pass (:func:`flight.fsw._guard_core.covariance_symmetry`,
 ~1.5 us) with the numpy formulation it replaces as the fallback.
 Cyclic calls allocate nothing but the small integers they return (preallocated
@@ -123,6 +126,8 @@ _SCALARS = struct.Struct(f"={len(PARAM_SCALARS)}d")
 """The bytes the CRC covers for PARAM_SCALARS: native-order float64, those of a numpy
 float64 array of them (the CRC values are unchanged from when they were copied into one)."""
 _GET_SCALARS = attrgetter(*PARAM_SCALARS)
+_PARAM_PATHS = tuple((n,) for n in PARAM_SCALARS)  # for _guard_core.pack_scalars
+_PARAM_KINDS = b"d" * len(PARAM_SCALARS)
 
 
 class Upset(IntFlag):
@@ -210,9 +215,19 @@ def restore_plausibility(payload, mk: Mekf) -> tuple[str, str] | None:
 class ParamGuard:
     """CRC of ``mk``'s loaded parameters and seal of its state (module docstring)."""
 
-    def __init__(self, mk: Mekf) -> None:
+    def __init__(self, mk: Mekf, *, compiled: bool = True) -> None:
         self.mk = mk
         self._scal = bytearray(_SCALARS.size)
+        # the compiled path (one call per CRC over every buffer, the scalars packed in C)
+        # where the extension is built and the CPU has the CRC-32C instruction; else zlib
+        # and struct, the reference (the same detections: tests/test_guard_core.py)
+        self._compiled = bool(compiled and _core is not None and _seal_crc is _core.crc32c)
+        # the buffers under the state seal, in the order of the chained CRC: the filter
+        # binds them once at its construction (its writes are in place); held as
+        # memoryviews, whose buffer export costs ~10x less than an ndarray's per call
+        self._state_bufs = tuple(memoryview(a) for a in (mk._xs, mk.q, mk.P) + tuple(
+            getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a)))
+        self._param_bufs_mk = self._param_bufs(mk)
         self._ref = Mekf(mk.config)  # golden parameters, from the same configuration
         self.crc = self._param_crc(mk)
         self._ref_crc = self._param_crc(self._ref)
@@ -236,21 +251,34 @@ class ParamGuard:
         self._xs_rv = mk._xs[0:6]  # view: r, v
         self._rv0 = np.zeros(6)
         self._t0 = 0.0
+        self._q_mv, self._rv_mv, self._rv0_mv = (memoryview(mk.q), memoryview(self._xs_rv),
+                                                 memoryview(self._rv0))
         # largest inertial acceleration: the accelerometer's plausible range plus gravity
         self._a_max = float(np.sqrt(mk._max_f2)) + G_MAX_M_S2
         self._xgt = np.zeros(n, dtype=bool)
         self._seal = 0
         self._sealed = False
         self._arrays = tuple(getattr(mk, a) for a in FILTER_ARRAYS if hasattr(mk, a))
-        self.scalars = ScalarSeal(mk, [a for a in FILTER_SCALARS if hasattr(mk, a)])
+        self.scalars = ScalarSeal(mk, [a for a in FILTER_SCALARS if hasattr(mk, a)],
+                                  compiled=self._compiled)
         self.scalar_unrepaired = False  # the last SCALAR_SEAL could not be undone
         self.detections = {f.name: 0 for f in Upset if f != Upset.OK}
         self.repairs = 0
+
+    def _param_bufs(self, mk: Mekf) -> tuple:
+        """The parameter CRC's buffers: the packed scalars, then the order of
+        _param_arrays; bound at construction like the state's."""
+        return tuple(memoryview(b) for b in (self._scal, mk.P0_diag, mk.lever_arm_body_m)
+                     + tuple(s.threshold for s in mk.stats))
 
     def _param_crc(self, mk: Mekf) -> int:
         # every frame: the scalars packed in one call, the arrays read where they are
         # (no per-call list; the order of PARAM_SCALARS and _param_arrays)
         s = self._scal
+        if self._compiled:  # the same bytes packed in C, one CRC-32C call over everything
+            _core.pack_scalars(mk, _PARAM_PATHS, _PARAM_KINDS, s)
+            return _core.crc32c_many(self._param_bufs_mk if mk is self.mk
+                                     else self._param_bufs(mk))
         _SCALARS.pack_into(s, 0, *_GET_SCALARS(mk))
         c = zlib.crc32(s)
         c = zlib.crc32(mk.P0_diag.data, c)
@@ -284,8 +312,11 @@ class ParamGuard:
 
     def _state_crc(self) -> int:
         mk = self.mk
+        p = mk.covariance  # (flushes a pending accumulated transition first)
+        if self._compiled:  # one call over the bound buffers
+            return _core.crc32c_many(self._state_bufs)
         crc = _seal_crc
-        c = crc(mk.covariance, crc(mk.q, crc(mk._xs)))
+        c = crc(p, crc(mk.q, crc(mk._xs)))
         for a in self._arrays:
             c = crc(a, c)
         return c
@@ -303,7 +334,12 @@ class ParamGuard:
         sealed copy when that is intact; ``scalar_unrepaired`` says when it was not)."""
         if not self._sealed:
             return 0
-        bad = int(Upset.STATE_SEAL) if self._state_crc() != self._seal else 0
+        if self._compiled:  # _state_crc inlined (the cyclic path: one Python frame less)
+            self.mk.covariance  # noqa: B018 (flushes a pending accumulated transition)
+            crc = _core.crc32c_many(self._state_bufs)
+        else:
+            crc = self._state_crc()
+        bad = int(Upset.STATE_SEAL) if crc != self._seal else 0
         sv = self.scalars.verify()
         if sv:
             bad |= Upset.SCALAR_SEAL
@@ -316,6 +352,10 @@ class ParamGuard:
         the previous operation (after its work, before its exit seal, where the seal
         cannot see it) is caught before the next operation renormalises it into a wrong
         attitude. Four multiplications, no allocation."""
+        if self._compiled:  # the same sum and test in one call
+            if _core.unit_norm(self._q_mv, 1e-6):
+                return 0
+            return self._count(int(Upset.NON_UNIT_Q))
         q = self.mk.q
         q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
         if abs(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3 - 1.0) <= 1e-6:
@@ -325,7 +365,7 @@ class ParamGuard:
     def motion_begin(self) -> None:
         """Before a propagate: the position, velocity and time it starts from (copied into
         preallocated scratch)."""
-        np.copyto(self._rv0, self._xs_rv)
+        self._rv0_mv[:] = self._rv_mv  # (np.copyto, without its ~3k instructions)
         self._t0 = self.mk.t_s
 
     def motion_plausible(self) -> int:
@@ -342,6 +382,10 @@ class ParamGuard:
         dt = mk.t_s - self._t0
         if not dt > 0.0:
             return 0
+        if self._compiled:  # the same bounds, each rounding as below, in one call
+            if _core.motion_ok(self._rv0_mv, self._rv_mv, dt, self._a_max):
+                return 0
+            return self._count(int(Upset.IMPLAUSIBLE_MOTION))
         r0, r1, r2, v0, v1, v2 = self._rv0.tolist()
         x0, x1, x2, u0, u1, u2 = self._xs_rv.tolist()
         a = self._a_max
