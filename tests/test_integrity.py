@@ -588,3 +588,39 @@ def test_every_sealed_name_exists_on_the_filter_and_the_app(tmp_path):
         obj, attr = owner_of(app, n)
         assert hasattr(obj, attr), n
     assert set(APP_SCALARS) <= set(app._app_seal.names)
+
+
+def test_epoch_flip_before_the_attitude_task_never_reaches_the_triad(tmp_path):
+    """Review finding: the attitude task built its TRIAD from the filter's position, epoch
+    and status before its entry check, so a flip of the filter epoch (``_jd_tt0``, the TT
+    Julian date of t = 0) after the last operation's exit seal went into the measurement (at
+    +0.01 d, 3.6 deg of Earth rotation in the field model) and was fused, although the entry
+    check then restored the scalar. Now the check comes before the first read: the upset is
+    found and repaired, and no attitude is fused in that epoch."""
+    app = running_app(tmp_path, seconds=4.0)
+    events(app)
+    mk = app.mekf
+    jd0 = mk._jd_tt0
+    seen = []
+    real_build = app.att_meas.build
+
+    def build(*a, **kw):
+        seen.append(a[2])  # the TT Julian date the TRIAD is built at
+        return real_build(*a, **kw)
+
+    app.att_meas.build = build
+    quat_before = app.counters["quat_updates"]
+
+    def flip():
+        mk._jd_tt0 = jd0 + 0.01
+
+    hit = _in_task(app, "attitude", flip)
+    step_until_hit(app, hit, 200)
+    assert mk._jd_tt0 == jd0  # repaired from the seal
+    (arg,) = codes_args(app, AppEvent.UPSET_DETECTED)
+    assert arg & Upset.SCALAR_SEAL
+    assert app.counters["quat_updates"] == quat_before  # the epoch was skipped, nothing fused
+    assert all(abs(jd - (jd0 + 0.01)) > 0.005 for jd in seen)  # never built at the flipped epoch
+    step_s(app, 2.0)
+    assert app.counters["quat_updates"] > quat_before
+    assert app.filter_healthy() and truth_error_deg(app) < ATT_RECOVERED_DEG

@@ -34,6 +34,11 @@ class AttitudeTask:
             return
         t_f = t_mono + self.offset_s
         mk = self.mekf
+        # the entry check before the first read of the filter: the measurement is built from
+        # its position, epoch and status, so a flip since the last operation's exit seal must
+        # be found (and this epoch skipped) before it goes into the TRIAD, not after
+        if self._filter_enter():
+            return
         # Where the magnetic field is evaluated: once the filter runs, its own
         # position at the measurement time (the last GPS fix ages: 60 s of outage in
         # LEO is ~0.6 deg of TRIAD error the filter would never see); before that,
@@ -66,7 +71,6 @@ class AttitudeTask:
             self.counters["triad_failures"] += 1
             if (self.initialized and sched.action(st) == Action.MAGNETOMETER
                     and not int(mk.status) & _REINIT):
-                self._filter_enter()
                 if sched.update_magnetometer(mk, self.att_meas, t_f, self._mag_body):
                     self.counters["mag_vector_updates"] += 1
                 else:
@@ -76,7 +80,6 @@ class AttitudeTask:
         if not self.initialized:
             self._cold_initialize(t_f)
             return
-        self._filter_enter()
         if mk.update_quaternion(t_f, self._q_gcrf, "inertial", cov_rad2=self._p_att):
             self.counters["quat_updates"] += 1
         else:

@@ -62,7 +62,7 @@ class GuardTasks:
         if self.guard is not None and self._app_seal is not None:
             self._app_seal.seal()
 
-    def _filter_enter(self) -> None:
+    def _filter_enter(self) -> int:
         """Entry of a filter operation (propagate, the GPS updates, the attitude update):
         the state, covariance, working arrays and steering scalars must be as the previous
         operation's exit (or the last legitimate write) sealed them. A flip between two
@@ -72,14 +72,19 @@ class GuardTasks:
         Also the unit norm of q (``ParamGuard.unit_quaternion``): a quaternion element
         flipped inside the previous operation, after its work and before its exit seal,
         is sealed, but leaves q off the unit sphere. Cyclic path: two CRCs, a pack and
-        four products, no allocation."""
+        four products, no allocation. Returns what was found (0: nothing); a task that
+        reads the filter before its operation calls this before the first read and skips
+        the epoch on an upset (the attitude task: the TRIAD is built from the filter's
+        position, epoch and status)."""
         g = self.guard
+        bad = 0
         if g is not None:
             bad = g.verify()
             if self.initialized and not (int(self.mekf.status) & _NO_INVARIANTS):
                 bad |= g.unit_quaternion()  # (a restart replaces q: not judged then)
             if bad:
                 self._on_upset(bad)
+        return bad
 
     def _filter_leave(self) -> None:
         """Exit of a filter operation, or of a legitimate write to the filter (restart
