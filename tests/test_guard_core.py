@@ -420,6 +420,13 @@ def test_compiled_guard_calls_allocate_nothing_per_call():
     mk = _filter()
     g = ParamGuard(mk)
     assert g._compiled
+    calls = [0]
+    real_motion_ok = gc.motion_ok
+    dr = np.zeros(3)
+
+    def counted(*a):
+        calls[0] += 1
+        return real_motion_ok(*a)
 
     def cycle():
         g.seal()
@@ -427,8 +434,18 @@ def test_compiled_guard_calls_allocate_nothing_per_call():
         g.check()
         g.unit_quaternion()
         g.motion_begin()
-        g.motion_plausible()
+        # a coasting propagate's step (r += v dt): at dt = 0 motion_plausible returns early
+        mk.t_s += 0.01
+        np.multiply(mk.v, 0.01, out=dr)
+        np.add(mk.r, dr, out=mk.r)
+        assert g.motion_plausible() == 0
 
+    param_guard._core.motion_ok = counted  # the cycle reaches the compiled motion check
+    try:
+        cycle()
+    finally:
+        param_guard._core.motion_ok = real_motion_ok
+    assert calls[0] == 1  # (not its early return at dt = 0)
     net, peak = measure(cycle, 2000)
     assert net <= 64 and peak <= 512, (net, peak)
     o = _Deep()
@@ -442,3 +459,34 @@ def test_compiled_guard_calls_allocate_nothing_per_call():
 
     net, peak = measure(cycle2, 2000)
     assert net <= 64 and peak <= 512, (net, peak)
+
+
+def test_compiled_guard_does_not_need_the_crc_instruction():
+    """The Pi's ARM cores have no x86 CRC-32C instruction: the guard's compiled path (one
+    CRC call over every buffer, the scalars packed in C, no allocation) must still be taken
+    there, on the extension's table CRC, and detect a flip. Run in a fresh interpreter with
+    the extension's ``hardware()`` made False before the guard module is imported."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    code = ("import json, sys\n"
+            f"sys.path.insert(0, {str(root)!r})\n"
+            "import flight.fsw._guard_core as c\n"
+            "c.hardware = lambda: False\n"
+            "from flight.fsw.param_guard import ParamGuard\n"
+            "from flight.nav.mekf import Mekf\n"
+            "mk = Mekf({})\n"
+            "mk.initialize(0.0, [7.0e6, 0.0, 0.0], [0.0, 7.5e3, 0.0], [0.0, 0.0, 0.0, 1.0])\n"
+            "g = ParamGuard(mk)\n"
+            "g.seal(); ok = g.verify()\n"
+            "mk.P[3, 3] *= 1.0 + 2.0 ** -40\n"
+            "print(json.dumps([g._compiled, ok, int(g.verify())]))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=root, timeout=300)
+    assert out.returncode == 0, out.stderr
+    compiled, clean, flipped = json.loads(out.stdout.strip().splitlines()[-1])
+    assert compiled, "the guard fell back to the allocating zlib/struct path"
+    assert clean == 0 and flipped & int(Upset.STATE_SEAL)

@@ -40,8 +40,8 @@ operation (after its entry check, before its exit seal) is sealed, and is left t
 invariants. The App does this (``_filter_enter`` / ``_filter_leave``).
 
 The state seal, ~14 kB three times per 100 Hz frame, and the parameter CRC are CRC-32C
-(Castagnoli, RFC 3720) on the CPU's CRC instruction where the extension is built and
-the CPU has it: one :func:`flight.fsw._guard_core.crc32c_many` call over memoryviews of
+(Castagnoli, RFC 3720) wherever the extension is built (on the CPU's CRC instruction
+where there is one, else the extension's slicing-by-8 table: the Pi's ARM cores): one :func:`flight.fsw._guard_core.crc32c_many` call over memoryviews of
 the filter's arrays held since construction (the filter writes them in place), three
 interleaved streams on the covariance (issue 25), and the scalars packed by
 :func:`flight.fsw._guard_core.pack_scalars`; else (``ParamGuard(mk, compiled=False)``, the
@@ -72,8 +72,11 @@ try:
 except ImportError:  # extension not built: zlib and numpy (slower, same detections)
     _core = None
 
-_seal_crc = _core.crc32c if _core is not None and _core.hardware() else zlib.crc32
-"""CRC of the state seal: CRC-32C on the CPU instruction, else zlib's CRC-32 (docstring)."""
+_seal_crc = _core.crc32c if _core is not None else zlib.crc32
+"""CRC of the state seal: the extension's CRC-32C wherever it is built (on the CPU's
+instruction where there is one, x86 SSE4.2; else its slicing-by-8 table, as on the Pi's
+ARM cores: the compiled guard path must not depend on the instruction, or the flight
+computer would run the allocating fallback), else zlib's CRC-32 (docstring)."""
 
 __all__ = ["ParamGuard", "ScalarSeal", "restore_plausibility", "Upset", "PARAM_SCALARS", "FILTER_SCALARS",
            "FILTER_ARRAYS", "ASYMMETRY_TOL", "PLAUSIBLE_SIGMAS", "RATE_MAX_RAD_S"]
@@ -219,7 +222,7 @@ class ParamGuard:
         self.mk = mk
         self._scal = bytearray(_SCALARS.size)
         # the compiled path (one call per CRC over every buffer, the scalars packed in C)
-        # where the extension is built and the CPU has the CRC-32C instruction; else zlib
+        # wherever the extension is built (with or without the CRC-32C instruction); else zlib
         # and struct, the reference (the same detections: tests/test_guard_core.py)
         self._compiled = bool(compiled and _core is not None and _seal_crc is _core.crc32c)
         # the buffers under the state seal, in the order of the chained CRC: the filter
