@@ -1,9 +1,11 @@
 /* flight.fsw._guard_core: the compiled checks of the MEKF upset guard (flight/fsw/param_guard.py).
  *
  * Why this exists: the guard seals the filter's state and covariance (~14 kB)
- * at the end of every 100 Hz frame and verifies the seal at the start of the
- * next, and checks the covariance's symmetry at 10 Hz. With zlib's CRC-32 and
- * ten numpy calls that was ~25 us of every 128 us App frame (bench/app_loop.py).
+ * at the exit of each filter operation and verifies the seal at the next entry
+ * and at the frame start (issue 18: about three seals and three verifies per
+ * 100 Hz frame), packs and checks the sealed scalars, and checks the covariance's
+ * symmetry at 10 Hz. With zlib's CRC-32, struct and numpy that was the largest
+ * part of the App frame (docs/app.md "Where the 100 Hz frame goes").
  * Here:
  *
  * crc32c(buffer, crc=0) -> int
