@@ -176,7 +176,9 @@ def _refuse_unsupported(config):
         _refuse("filter.eclipse_attitude", "the magnetometer vector update is not in this "
                 "filter: must be 'none'")
     if fc.get("attitude_source", "biased_quaternion") == "vectors" and "b_q" in blocks:
-        _refuse("filter.blocks", "b_q is estimated but filter.attitude_source = 'vectors'")
+        _refuse("filter.blocks", "b_q with filter.attitude_source = 'vectors' (the "
+                "direction sensors' misalignment as a consider state, issue 20) is not in "
+                "this filter: vector-built attitudes take no b_q here")
     omitted = fc.get("omitted", "ignore")
     if omitted not in ("ignore", "process_noise"):
         _refuse("filter.omitted", "must be 'ignore' or 'process_noise', not " + repr(omitted))
