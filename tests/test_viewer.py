@@ -166,12 +166,16 @@ def test_viewer_live_alarm_command_and_replay_seek(tmp_path, browser):
             "const s = document.getElementById('seek'); s.value = arguments[0];"
             "s.dispatchEvent(new Event('change'));", target)
         wait.until(lambda _: abs(rp.pos - target) < 0.05)
-        # expected flight time: the last timestamped packet logged at or before the target
+        # expected flight time: the last timestamped packet logged at or before the position
+        # sought (the range input snaps the value to its 0.1 s step, so the replay stands up
+        # to 0.05 s from the target: a packet logged in between made the old reference, taken
+        # at the target, wrong by one packet, and the wait below time out now and then)
         from flight.link.mavlink import halfsat as dialect
         dec = dialect.MAVLink(None)
         expect = None
+        pos = rp.pos
         for t_rx, buf in read_tlog(tlog):
-            if t_rx > target:
+            if t_rx > pos:
                 break
             m = dec.decode(bytearray(buf))
             if hasattr(m, "time_usec") and m.get_type() != "GPS_RAW_INT":
