@@ -357,7 +357,8 @@ def _run(drv, model, master, seconds, dt=0.005):
             if drv.read(s) == Status.NOT_READY:
                 break
             samples.append(s)
-    for _ in range(250):                          # let the last bytes arrive (loaded machine)
+    deadline = time.monotonic() + 30.0            # let the last bytes arrive: a condition, with
+    while time.monotonic() < deadline:            # a bound only a stalled machine reaches
         if len(samples) >= round(seconds / dt):
             break
         time.sleep(0.002)
