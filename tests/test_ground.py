@@ -85,7 +85,7 @@ def run(t, s, t0, t1, dt=0.1, sleep=0.001):
     return t1
 
 
-def wait_for(pred, timeout=5.0):
+def wait_for(pred, timeout=60.0):  # a condition wait: the bound is for a stalled machine only
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if pred():
@@ -134,7 +134,7 @@ def test_link_loss_backlog_fills_every_gap_in_order(tmp_path):
         now = run(t, s, now, 25.0, sleep=0.0)           # 15 s outage
         link.cut = False
         now = run(t, s, now, 30.0)
-        assert wait_for(lambda: st.tracker.missing(), 2.0)
+        assert wait_for(lambda: st.tracker.missing())
         gaps = st.request_backlog()
         assert gaps and gaps[0][0] > 0
         for _ in range(40):                              # bounded: 4 s virtual per round
@@ -143,7 +143,7 @@ def test_link_loss_backlog_fills_every_gap_in_order(tmp_path):
                         0.5):
                 break
         run(t, s, now, now + 0.2)                     # flight stops sending: snapshot the truth
-        assert wait_for(lambda: len(st.tracker.records) == store.next, 3.0)
+        assert wait_for(lambda: len(st.tracker.records) == store.next)
     finally:
         st.stop()
     truth = list(store.read_range(0, store.next - 1))

@@ -64,7 +64,7 @@ def test_demo_downlinks_to_a_separate_station_with_its_key(tmp_path):
                             "0", "--udp", f"127.0.0.1:{port}", "--key", str(kf)], cwd=tmp_path,
                            env=_env(), capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
-        end = time.monotonic() + 3
+        end = time.monotonic() + 60  # a condition wait (bounded for a stalled machine only)
         while time.monotonic() < end and st.downlink_auth.accepted < 10:
             time.sleep(0.05)
     finally:
