@@ -166,3 +166,23 @@ def test_detectors_allocate_nothing_per_cycle():
 
     net, peak = measure(cycle, 2000)
     assert net <= 64 and peak <= 1024, (net, peak)  # float temporaries only (tests/alloc.py)
+
+
+def test_gravity_gate_with_a_lever_arm_bound_is_unusable_without_a_finite_rate():
+    """With a lever-arm bound the gate's sigma needs the rate (|omega|^2 r_max). A
+    non-finite gyro sample after a still period left the still period's bound (zero) in
+    place, so the sample was passed with the floor's sigma whatever the turn (review,
+    issue 18). Now it is unusable and its sigma unbounded until a finite rate returns;
+    without a lever-arm bound nothing changes (the rate only rotates the low-pass)."""
+    r = np.array([0.44, 0.0, 0.0])
+    gate = disturbance.GravityGate(RATE, lever_arm_max_m=0.5)
+    ok, _ = _turn_about_an_offset_axis(gate, np.zeros(3), r)  # at rest: bound 0
+    assert ok
+    for bad in (math.nan, math.inf):
+        assert not gate.update([0.0, 0.0, G], [bad, 0.0, 0.0])
+        assert not gate.usable and gate.sigma_m_s2() == math.inf
+    ok, _ = _turn_about_an_offset_axis(gate, np.zeros(3), r, seconds=0.5)
+    assert ok and gate.sigma_m_s2() == pytest.approx(gate.sigma0, rel=1e-3)
+    plain = disturbance.GravityGate(RATE)
+    _turn_about_an_offset_axis(plain, np.zeros(3), r)
+    assert plain.update([0.0, 0.0, G], [math.nan, 0.0, 0.0])

@@ -147,13 +147,18 @@ def _filter():
     return mk
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_guard_detects_the_same_upsets_on_both_paths(monkeypatch, compiled):
+def _guarded_filter(monkeypatch, compiled):
+    """A filter and its guard, on the compiled path or the zlib/numpy reference."""
     if not compiled:
         monkeypatch.setattr(param_guard, "_core", None)
         monkeypatch.setattr(param_guard, "_seal_crc", zlib.crc32)
     mk = _filter()
-    g = ParamGuard(mk)
+    return mk, ParamGuard(mk)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_guard_detects_the_same_upsets_on_both_paths(monkeypatch, compiled):
+    mk, g = _guarded_filter(monkeypatch, compiled)
     assert g.invariants() == 0
     rng = np.random.default_rng(11)
     p = mk.P  # the filter's own memory, as an upset hits it
@@ -171,6 +176,27 @@ def test_guard_detects_the_same_upsets_on_both_paths(monkeypatch, compiled):
             assert bool(bad & (Upset.ASYMMETRIC | Upset.NON_FINITE)) == (want != 0)
         u[k] ^= np.uint64(1) << np.uint64(bit)
         assert g.invariants() == 0
+
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_overflowing_finite_asymmetry_is_asymmetric_on_both_paths(monkeypatch, compiled):
+    """Ten upper-triangle entries of 1e307 with zeros below: every element and every
+    difference is finite, only the sum of |P - P^T| (2e308) overflows. The element-wise
+    definition (IEEE 754: finite operands) calls it an asymmetry; the numpy path called it
+    NON_FINITE from the overflowed sum (review, issue 18), the compiled path ASYMMETRIC."""
+    mk, g = _guarded_filter(monkeypatch, compiled)
+    assert g.invariants() == 0
+    iu = np.triu_indices(mk.n, 1)
+    rows, cols = iu[0][:10], iu[1][:10]
+    mk.P[rows, cols] = 1e307
+    assert np.isfinite(mk.P).all() and np.isfinite(mk.P - mk.P.T).all()
+    with np.errstate(over="ignore"):
+        assert not np.isfinite(np.abs(mk.P - mk.P.T).sum())  # the case: only the sum overflows
+    bad = g.invariants()
+    assert bad & Upset.ASYMMETRIC and not bad & Upset.NON_FINITE
+    mk.P[rows, cols] = np.inf  # a non-finite element stays NON_FINITE on both
+    assert g.invariants() & Upset.NON_FINITE
 
 
 # ------------------------------------------- one call per seal (issue 25): C against struct/zlib
@@ -322,9 +348,9 @@ def test_guard_seal_and_parameter_crc_decisions_are_the_same_on_both_paths(seed)
     for _ in range(60):
         kind = int(rng.integers(4))
         if kind == 0:  # state, covariance, working array
-            a = arrays[int(rng.integers(len(arrays)))]
-            u = a.reshape(-1).view(np.uint64)
-            k, bit = int(rng.integers(u.size)), np.uint64(int(rng.integers(64)))
+            a = arrays[int(rng.integers(len(arrays)))]  # float64, or bool (restart flags)
+            u = a.reshape(-1).view(np.uint8)  # any bit of any byte
+            k, bit = int(rng.integers(u.size)), np.uint8(int(rng.integers(8)))
         elif kind == 1:  # a parameter array
             a = params[int(rng.integers(len(params)))]
             u = a.reshape(-1).view(np.uint64)
@@ -337,7 +363,7 @@ def test_guard_seal_and_parameter_crc_decisions_are_the_same_on_both_paths(seed)
             assert g.verify() == 0 and g.check() == 0
             before = getattr(mk, name), getattr(mk, pname)
             if kind in (0, 1):
-                u[k] ^= np.uint64(1) << bit
+                u[k] ^= u.dtype.type(1) << bit
             elif kind == 2:  # a steering scalar
                 v = getattr(mk, name)
                 setattr(mk, name, (not v) if type(v) is bool else
@@ -347,7 +373,7 @@ def test_guard_seal_and_parameter_crc_decisions_are_the_same_on_both_paths(seed)
             out.append((g.verify(), g.check(), getattr(mk, name) == before[0]
                         or getattr(mk, name) != getattr(mk, name)))
             if kind in (0, 1):
-                u[k] ^= np.uint64(1) << bit
+                u[k] ^= u.dtype.type(1) << bit
             setattr(mk, name, before[0])
             setattr(mk, pname, before[1])
         assert out[0] == out[1]

@@ -624,3 +624,28 @@ def test_epoch_flip_before_the_attitude_task_never_reaches_the_triad(tmp_path):
     step_s(app, 2.0)
     assert app.counters["quat_updates"] > quat_before
     assert app.filter_healthy() and truth_error_deg(app) < ATT_RECOVERED_DEG
+
+
+@pytest.mark.parametrize("name, index, bit", [("_u7", 4, 62), ("_u7", 3, 52), ("_reinit_t", 0, 62),
+                                              ("_reinit_have", 1, 0), ("_reinit_r", 2, 50)])
+def test_lever_arm_rate_and_restart_state_flips_are_caught_by_the_state_seal(tmp_path, name, index,
+                                                                            bit):
+    """The review's finding (issue 18): the corrected rate ``_u7[3:6]`` the GPS velocity's
+    lever-arm term reads, and a restart in progress (``_reinit_have``, ``_reinit_t``), lay
+    outside the seal: bit 62 of ``_u7[4]`` (the rate x 2^512) was neither sealed nor seen
+    by the invariants. Flipped between the propagate and the GPS update of a frame with a
+    new fix, each is now seen at the GPS update's entry (STATE_SEAL) in that frame, and
+    the App is back on the bench truth. The flip is hil.faults.seu.flip_bit (any element
+    width: the restart flags are bools)."""
+    from hil.faults.seu import flip_bit
+
+    app = running_app(tmp_path, seconds=4.0)
+    events(app)
+    arr = getattr(app.mekf, name)
+    hit = _in_task(app, "gps_update", lambda: flip_bit(arr, index, bit), lambda: app._fix_new)
+    step_until_hit(app, hit, 40)
+    args = codes_args(app, AppEvent.UPSET_DETECTED)
+    assert len(args) == 1 and args[0] & Upset.STATE_SEAL  # in the frame of the flip
+    step_s(app, 4.0)
+    assert app.counters["upsets_detected"] == 1 and app.filter_healthy()
+    assert position_error_m(app) < 20.0 and truth_error_deg(app) < ATT_RECOVERED_DEG

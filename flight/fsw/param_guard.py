@@ -96,10 +96,12 @@ with it), its epoch (the TT and UT1 Julian dates of t_s = 0: the Earth orientati
 status word (re-initialisation, divergence), the rate-estimate state and the times of its
 periodic checks. A flip of one is restored from the sealed copy."""
 
-FILTER_ARRAYS = ("_rate_fast", "_rate_slow", "_att_corr", "_omega_prev", "_acc_eci",
-                 "_reinit_r", "_reinit_v")
-"""Working arrays of the filter that carry over between frames (the rate-estimate means,
-the previous gyro sample, the held restart measurements), under the state seal."""
+FILTER_ARRAYS = ("_rate_fast", "_rate_slow", "_att_corr", "_omega_prev", "_acc_eci", "_u7",
+                 "_reinit_r", "_reinit_v", "_reinit_have", "_reinit_t")
+"""Working arrays of the filter that carry over between frames, under the state seal: the
+rate-estimate means, the previous gyro sample, the last corrected IMU sample ``_u7`` (its
+rate ``_u7[3:6]`` is the GPS velocity's lever-arm term), and a restart in progress (the
+held measurements, which of them are in, their times)."""
 
 EPOCH_RANGE_TAI_J2000_S = (6.3e8, 3.156e9)
 """Plausible filter epochs (TAI seconds since J2000): about 2019-12-18 .. 2100-01-01."""
@@ -480,7 +482,12 @@ class ParamGuard:
         np.sqrt(sd, out=sd)
         np.matmul(self._sd_col, self._sd_row, out=lim)
         np.multiply(lim, ASYMMETRY_TOL, out=lim)
-        if not (ds == ds and ds != float("inf")) or not (float(sd.sum()) < float("inf")):
+        nonfinite = not (float(sd.sum()) < float("inf"))
+        if not nonfinite and not (ds == ds and ds != float("inf")):
+            # a non-finite |P - P^T|, or a sum of finite asymmetries that overflowed: the
+            # latter is an asymmetry (the compiled check's label, element by element)
+            nonfinite = not np.isfinite(d, out=self._gt).all()
+        if nonfinite:
             bad |= Upset.NON_FINITE
         elif np.greater(d, lim, out=self._gt).any():
             bad |= Upset.ASYMMETRIC

@@ -145,6 +145,12 @@ class GravityGate:
             fl[0], fl[1], fl[2] = f0, f1, f2
             self._init = True
         w0, w1, w2 = float(omega[0]) * self.dt, float(omega[1]) * self.dt, float(omega[2]) * self.dt
+        if not math.isfinite(w0 + w1 + w2) and self.lever_m > 0.0:
+            # no rate, no centripetal bound: the last one (taken at rest, say) would
+            # claim a sigma the sample may not have; unusable until a finite rate
+            self.centripetal_m_s2 = math.inf
+            self.usable = False
+            return False
         if math.isfinite(w0 + w1 + w2):
             self.centripetal_m_s2 = (w0 * w0 + w1 * w1 + w2 * w2) / (self.dt * self.dt) * self.lever_m
             l0, l1, l2 = float(fl[0]), float(fl[1]), float(fl[2])

@@ -52,10 +52,13 @@ SEU_CLASSES = ("state", "covariance", "params")
 
 
 def flip_bit(arr: np.ndarray, index: int, bit: int) -> None:
-    """Flip bit ``bit`` (0 = mantissa LSB, 63 = sign) of float64 element ``index`` of ``arr``."""
+    """Flip bit ``bit`` of element ``index`` of ``arr`` (float64: 0 = mantissa LSB, 63 =
+    sign; a narrower element, such as a bool, takes ``bit`` modulo its width in bits).
+    Little-endian memory, as on x86 and the Pi's ARM cores."""
     flat = arr.reshape(-1)
-    v = flat[index : index + 1].view(np.uint64)
-    v ^= np.uint64(1) << np.uint64(bit)
+    b = flat[index : index + 1].view(np.uint8)
+    bit %= 8 * b.size
+    b[bit // 8] ^= np.uint8(1 << (bit % 8))
 
 
 def _flip_scalar(obj, name: str, bit: int) -> None:

@@ -179,8 +179,10 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
                          "time_jumps": 0, "coasted": 0, "covariance_repairs": 0,
                          "divergences": 0, "reinitializations": 0, "gate_reinits": 0,
                          "reinit_requests": 0, "reinit_sensor_resets": 0}
-        self._reinit_have = [False, False, False]  # position, velocity, attitude
-        self._reinit_t = [math.nan, math.nan, math.nan]  # their measurement times
+        # arrays, not lists: they carry a restart in progress between frames, so they are
+        # under the state seal (flight.fsw.param_guard.FILTER_ARRAYS)
+        self._reinit_have = np.zeros(3, dtype=np.bool_)  # position, velocity, attitude taken
+        self._reinit_t = np.full(3, math.nan)  # their measurement times (s, filter time)
         self._reinit_r = np.zeros(3)  # position and velocity taken (GCRF) at those times
         self._reinit_v = np.zeros(3)
         self._acc_eci = np.zeros(3)  # inertial acceleration of the last step (m/s^2)
@@ -500,7 +502,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         out.update({k: float(getattr(self, k)) for k in self._STATE_SCALARS})
         out.update(t_s=float(self.t_s), status=int(self.status),
                    have_prev=bool(self._have_prev), n=int(self.n),
-                   reinit_have=list(self._reinit_have))
+                   reinit_have=[bool(h) for h in self._reinit_have])
         return out
 
     def restore_state(self, st: Mapping[str, Any]) -> None:
@@ -523,7 +525,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         # a restart in progress collects its three measurements again: the values taken
         # before the checkpoint are not part of it (``reinit_have`` is kept in the dict
         # for the checkpoint format)
-        self._reinit_have[:] = [False, False, False]
+        self._reinit_have.fill(False)
         self._acc_pending = False
         self._refresh_imu_correction()
         self._earth_t = math.nan
