@@ -107,3 +107,45 @@ def test_a_damaged_burst_costs_only_the_records_it_touches(tmp_path):
     p.write_bytes(bytes(d))
     got = read_log(p)
     assert _as_tuples(got) == written[:10] + written[15:]
+
+
+def test_a_flipped_bit_in_the_fixed_header_loses_no_record(tmp_path):
+    """The magic and the version field are outside every CRC: bit 4 of the version (it
+    read 17) made the fault campaign's log unreadable, every record lost to one bit
+    (issue 18). Every bit of the magic, the version and the metadata length, one at a
+    time: every record comes back in order, and the damage is named."""
+    p = tmp_path / "s.hsl"
+    data, written, _ = _log(p)
+    q = tmp_path / "d.hsl"
+    for bit in range((8 + 2 + 4) * 8):
+        d = bytearray(data)
+        d[bit // 8] ^= 1 << (bit % 8)
+        q.write_bytes(bytes(d))
+        got = read_log(q)
+        assert _as_tuples(got) == written, bit
+        assert got.meta_error, bit  # the damage is named, never silent
+        if bit < 80:  # magic or version: the metadata itself is intact and still read
+            assert "header damaged" in got.meta_error, bit
+            assert got.meta is not None and got.meta.get("info") == {"test": True}, bit
+        else:  # the metadata length: the metadata is lost, not the records
+            assert got.meta is None, bit
+
+
+def test_another_format_or_file_behind_a_near_magic_is_still_refused(tmp_path):
+    """The recovery needs an intact record of this format: a newer version's file whose
+    records do not parse as this version's, and a file of other bytes that starts one
+    bit from the magic, are refused with the reason, as before."""
+    p = tmp_path / "s.hsl"
+    data, _, offs = _log(p, n=10)
+    d = bytearray(data)
+    d[8] = 2  # version 2 ...
+    for k in range(offs[0], len(d)):  # ... whose records are not ours
+        d[k] ^= 0x5A
+    q = tmp_path / "v2.hsl"
+    q.write_bytes(bytes(d))
+    with pytest.raises(ValueError, match="version 2"):
+        read_log(q)
+    other = bytearray(b"HSATLOG\x01" + bytes(range(256)) * 4)
+    q.write_bytes(bytes(other))
+    with pytest.raises(ValueError, match="not a halfsat sensor log"):
+        read_log(q)

@@ -288,9 +288,16 @@ class SensorLog:
 def read_log(path: str | Path) -> LogContents:
     """Every intact record of a log, in order; a cut or corrupt tail ends it (module docstring).
 
-    Raises ``ValueError`` only for a file that is not a halfsat sensor log
-    (wrong magic, unknown version); a header cut short gives ``meta=None``;
-    corrupt metadata gives ``meta=None``, ``meta_error`` and the intact records.
+    Raises ``ValueError`` only for a file that is not a halfsat sensor log of this
+    version; a header cut short gives ``meta=None``; corrupt metadata gives
+    ``meta=None``, ``meta_error`` and the intact records.
+
+    The magic and the version field are outside every CRC, so one flipped bit there
+    used to make the whole log unreadable (the fault campaign, issue 18). A magic
+    within one byte's worth of bits of ``MAGIC``, or an unknown version, is read as
+    a damaged header of this format when at least one intact record of this format
+    follows it (a CRC-32 match per record: another format's or another file's bytes
+    give none); ``meta_error`` names the damage. Otherwise the ``ValueError`` stands.
     """
     data = Path(path).read_bytes()
     out = LogContents(None)
@@ -299,16 +306,41 @@ def read_log(path: str | Path) -> LogContents:
             out.truncated, out.reason = True, "header cut"
             return out
         raise ValueError(f"{path}: not a halfsat sensor log")
+    refusal, damage = "", []
     if data[:8] != MAGIC:
-        raise ValueError(f"{path}: not a halfsat sensor log (magic {data[:8]!r})")
+        refusal = f"{path}: not a halfsat sensor log (magic {data[:8]!r})"
+        if _bits_apart(data[:8], MAGIC) > 8:
+            raise ValueError(refusal)
+        damage.append(f"magic damaged ({data[:8]!r})")
     i = len(MAGIC)
     if len(data) < i + _HDR.size:
+        if refusal:
+            raise ValueError(refusal)
         out.truncated, out.reason = True, "header cut"
         return out
     version, n = _HDR.unpack_from(data, i)
     if version != FORMAT_VERSION:
-        raise ValueError(f"{path}: sensor log version {version}, this reader knows "
-                         f"{FORMAT_VERSION}")
+        refusal = refusal or (f"{path}: sensor log version {version}, this reader knows "
+                              f"{FORMAT_VERSION}")
+        damage.append(f"version field reads {version}")
+    if damage:
+        got = _read_after_header(data, i, n, out)
+        if not got.records:
+            raise ValueError(refusal)
+        what = "header damaged: " + ", ".join(damage) + f"; read as version {FORMAT_VERSION}"
+        got.meta_error = f"{what}; {got.meta_error}" if got.meta_error else what
+        got.reason = f"{what}; {got.reason}" if got.reason else what
+        return got
+    return _read_after_header(data, i, n, out)
+
+
+def _bits_apart(a: bytes, b: bytes) -> int:
+    """Number of bit positions in which ``a`` and ``b`` (equal lengths) differ."""
+    return sum(bin(x ^ y).count("1") for x, y in zip(a, b, strict=True))
+
+
+def _read_after_header(data: bytes, i: int, n: int, out: LogContents) -> LogContents:
+    """The metadata (length ``n`` after the ``<HI>`` at ``i``) and the records after it."""
     i += _HDR.size
     if len(data) < i + n + _CRC.size:
         # a cut header, or a corrupt metadata length: any intact records are still found
@@ -323,8 +355,13 @@ def read_log(path: str | Path) -> LogContents:
     # CRC), so a corrupt metadata block costs the metadata only. A corrupt length
     # field n would put the records' start elsewhere: then the first record fails
     # its CRC and the reader resynchronises on the first intact one.
+    start = i + n + _CRC.size
     if _CRC.unpack_from(data, i + n)[0] != zlib.crc32(body):
         out.meta_error = "header CRC mismatch"
+        # the length may be the damaged field: the first record is the first intact
+        # one after the length field, not after the end it claims (a longer n would
+        # skip records; metadata bytes pass as a record only by a CRC collision)
+        start = _resync_log(data, memoryview(data), i)
     else:
         try:
             out.meta = json.loads(body)
@@ -333,7 +370,7 @@ def read_log(path: str | Path) -> LogContents:
         if not isinstance(out.meta, dict) and not out.meta_error:
             out.meta, out.meta_error = None, "header metadata not a JSON object"
     out.reason = out.meta_error
-    return _read_records(data, i + n + _CRC.size, out)
+    return _read_records(data, start, out)
 
 
 def _read_records(data: bytes, i: int, out: LogContents) -> LogContents:
