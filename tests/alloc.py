@@ -19,9 +19,11 @@ def measure(fn, cycles=1000, attempts=3):
 
     tracemalloc counts every thread of the process, so a background thread left
     by an earlier test (an idle checkpoint writer finishing a late write, a
-    ground-station receiver) can add a few hundred bytes to one window. A real
-    per-cycle allocation shows in every window, so the smallest figures are
-    kept (net and peak each the smallest over all windows).
+    ground-station receiver) can add a few hundred bytes to one window. The net
+    figure counts only the blocks whose allocation traceback passes through this
+    module's call of ``fn`` (another thread's stack never does); the peak cannot be
+    split by thread, so it is the smallest over the windows (a real per-cycle
+    allocation shows in every window).
     """
     best_net, best_peak = None, None
     for _ in range(max(attempts, 1)):  # every window: a thread can spoil the peak of any one
@@ -37,17 +39,35 @@ def _measure_once(fn, cycles):
     gc.collect()
     gc.disable()
     try:
-        tracemalloc.start()
+        tracemalloc.start(_FRAMES)
         tracemalloc.reset_peak()
         c0, _ = tracemalloc.get_traced_memory()
         half = max(cycles // 2, 1)
         for _ in range(half):
             fn()
-        c_mid, _ = tracemalloc.get_traced_memory()
+        p1 = tracemalloc.get_traced_memory()[1] - c0
+        s_mid = tracemalloc.take_snapshot()
+        tracemalloc.reset_peak()  # the snapshot's own memory is not the function's peak
+        c_mid = tracemalloc.get_traced_memory()[0]
         for _ in range(half):
             fn()
-        c1, peak = tracemalloc.get_traced_memory()
+        p2 = tracemalloc.get_traced_memory()[1] - c_mid
+        s1 = tracemalloc.take_snapshot()
         tracemalloc.stop()
     finally:
         gc.enable()
-    return c1 - c_mid, peak - c0
+    return _this_thread_bytes(s1) - _this_thread_bytes(s_mid), max(p1, p2)
+
+
+_FRAMES = 64
+"""Traceback depth kept per block: enough to reach this module's call of ``fn`` from the
+deepest flight call chain (a block whose chain is deeper is not counted; 64 frames is
+several times the deepest seen)."""
+_HERE = (tracemalloc.Filter(True, __file__, all_frames=True),  # below the call of fn ...
+         tracemalloc.Filter(False, __file__),  # ... not this module's own lines ...
+         tracemalloc.Filter(False, tracemalloc.__file__, all_frames=True))  # ... nor snapshots
+
+
+def _this_thread_bytes(snap):
+    """Bytes of the blocks allocated below this module's frames (the measuring thread)."""
+    return sum(t.size for t in snap.filter_traces(_HERE).traces)

@@ -53,6 +53,21 @@ def quat_mul_unit(px, py, pz, pw, qx, qy, qz, qw):
     return x, y, z, w
 
 
+
+def specific_force_mid_step(a00, a01, a02, a10, a11, a12, a20, a21, a22, f0, f1, f2, th0, th1, th2):
+    """Specific force (m/s^2) in the inertial frame at the middle of a strapdown step:
+    ``A(q_mid)^T f ~ A(q-)^T (f + theta/2 x f)``, ``A(q-)`` row-major, ``f`` in the body,
+    ``theta`` the step's rotation vector (rad). First order in theta, as in Savage 1998,
+    "Strapdown inertial navigation integration algorithm design, part 2: velocity and
+    position algorithms", J. Guid. Control Dyn. 21(2), the rotation compensation term."""
+    t0, t1, t2 = 0.5 * th0, 0.5 * th1, 0.5 * th2
+    fm0 = f0 + (t1 * f2 - t2 * f1)
+    fm1 = f1 + (t2 * f0 - t0 * f2)
+    fm2 = f2 + (t0 * f1 - t1 * f0)
+    return (a00 * fm0 + a10 * fm1 + a20 * fm2,
+            a01 * fm0 + a11 * fm1 + a21 * fm2,
+            a02 * fm0 + a12 * fm1 + a22 * fm2)
+
 def quat_log(ex, ey, ez, w):
     """Logarithm map of a unit quaternion: rotation vector (rad), ``|theta| <= pi``.
 

@@ -506,15 +506,9 @@ class ScalarMekf:
         at[0], at[1], at[2] = a00, a10, a20
         at[3], at[4], at[5] = a01, a11, a21
         at[6], at[7], at[8] = a02, a12, a22
-        # specific force in the inertial frame at mid-step: A^T (f + theta/2 x f)
-        f0, f1, f2 = u[0], u[1], u[2]
-        t0, t1, t2 = 0.5 * th0, 0.5 * th1, 0.5 * th2
-        fm0 = f0 + (t1 * f2 - t2 * f1)
-        fm1 = f1 + (t2 * f0 - t0 * f2)
-        fm2 = f2 + (t0 * f1 - t1 * f0)
-        fi0 = a00 * fm0 + a10 * fm1 + a20 * fm2
-        fi1 = a01 * fm0 + a11 * fm1 + a21 * fm2
-        fi2 = a02 * fm0 + a12 * fm1 + a22 * fm2
+        # specific force in the inertial frame at mid-step: A(q_mid)^T f ~ A^T (f + theta/2 x f)
+        fi0, fi1, fi2 = kern.specific_force_mid_step(a00, a01, a02, a10, a11, a12, a20, a21, a22,
+                                                     u[0], u[1], u[2], th0, th1, th2)
         # attitude: q+ = normalize(q(theta) (x) q-)
         dx, dy, dz, dw = kern.rotvec_quat(th0, th1, th2)
         q[0], q[1], q[2], q[3] = kern.quat_mul_unit(dx, dy, dz, dw, qx, qy, qz, qw)

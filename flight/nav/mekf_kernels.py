@@ -27,10 +27,11 @@ import math
 import numpy as np
 
 # The scalar kernels shared with the numpy-free core (MicroPython) live there, once.
-from flight.core.kernels import bias_jacobian, dcm, inverse_spd3, quat_mul_unit, rotvec_quat
+from flight.core.kernels import (bias_jacobian, dcm, inverse_spd3, quat_mul_unit,
+                                 rotvec_quat, specific_force_mid_step)
 from flight.nav.imu_model import SENSITIVITY_MAP
 
-__all__ = ["dcm", "bias_jacobian", "rotvec_quat", "quat_mul_unit", "inverse_spd",
+__all__ = ["dcm", "bias_jacobian", "rotvec_quat", "quat_mul_unit", "specific_force_mid_step", "inverse_spd",
            "transition_template", "sensitivity_templates", "cholesky_into", "HAVE_LAPACK_CHOLESKY"]
 
 def inverse_spd(s: list, m: int):
