@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Field", "REQUIRED", "load", "validate", "positive",
+__all__ = ["ConfigError", "Field", "REQUIRED", "load", "validate", "check_value", "positive",
            "non_negative", "one_of", "in_range", "merge"]
 
 
@@ -54,6 +54,9 @@ class Field:
     ``item`` gives the element kind and ``length`` the required length, if any).
     ``check``: a callable returning an error string or None.
     ``unit``: documentation only (shown in error messages).
+    :attr:`bounds` is the ``(lo, hi)`` of an :func:`in_range` check (None for other
+    checks): the one range of a value, read by whoever else must bound it (a MAVLink
+    parameter takes its limits from here).
     """
 
     kind: type
@@ -63,6 +66,10 @@ class Field:
     item: type | None = None
     length: int | None = None
     doc: str = ""
+
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        return getattr(self.check, "bounds", None)
 
 
 # ---------------------------------------------------------------- checks
@@ -78,11 +85,16 @@ def non_negative(x) -> str | None:
     return None if x >= 0 else "must be >= 0"
 
 
-def in_range(lo: float, hi: float) -> Callable[[Any], str | None]:
+def in_range(lo: float, hi: float, *, open_lo: bool = False) -> Callable[[Any], str | None]:
+    """``lo <= x <= hi`` (``lo < x`` with ``open_lo``), each element of a list; the check
+    carries ``bounds = (lo, hi)`` (:attr:`Field.bounds`)."""
     def check(x):
         vals = x if isinstance(x, list) else [x]
+        if open_lo:
+            return None if all(lo < v <= hi for v in vals) else f"must be in ({lo}, {hi}]"
         return None if all(lo <= v <= hi for v in vals) else f"must be in [{lo}, {hi}]"
 
+    check.bounds = (float(lo), float(hi))
     return check
 
 
@@ -140,6 +152,12 @@ def _check_field(value: Any, f: Field, source: str, key: str) -> Any:
             u = f" {f.unit}" if f.unit else ""
             raise ConfigError(source, key, f"{msg}{u}, got {value!r}")
     return value
+
+
+def check_value(value: Any, field: Field, source: str, key: str) -> Any:
+    """One value checked and coerced as :func:`validate` checks it at ``key`` (a runtime
+    change of a configured value, e.g. a MAVLink parameter, goes through this)."""
+    return _check_field(value, field, source, key)
 
 
 def validate(data: Mapping[str, Any], schema: Mapping[str, Any], source: str = "<config>",

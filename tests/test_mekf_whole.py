@@ -184,9 +184,18 @@ def test_one_call_methods_fly_the_python_methods_bit_identically(extra, walks):
     assert counting.handed_back["propagate"] > 0 and counting.handed_back["gps"] > 0
 
 
-def test_one_call_methods_allocate_nothing():
-    """The nominal cycle through the one-call methods retains nothing (tests/alloc.py)."""
+@pytest.mark.parametrize("retuned", [False, True], ids=["as_built", "bias_walks_set"])
+def test_one_call_methods_allocate_nothing(retuned):
+    """The nominal cycle through the one-call methods retains nothing (tests/alloc.py);
+    also with bias walks set at run time (a MAVLink parameter: the compiled propagate reads
+    them from the filter at each call)."""
     m = Mekf({"filter": {"kernels": "compiled"}})
+    if retuned:
+        from flight.fsw.param_guard import ParamGuard
+
+        g = ParamGuard(m)
+        g.apply_parameter("process_noise.gyro_bias_rad_s2_per_sqrt_hz", 1.0e-3)
+        g.apply_parameter("process_noise.accel_bias_m_s3_per_sqrt_hz", 1.0e-2)
     truth = Truth(m, np.random.default_rng(5), noise=False)
     run(m, truth, duration_s=1.0, imu_hz=100.0)
     w, f = truth.imu(0.01)

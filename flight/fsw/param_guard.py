@@ -8,7 +8,9 @@ found:
   constant after construction, so a CRC-32 over them (:meth:`ParamGuard.check`)
   detects every single-bit (indeed every burst up to 32 bits) change;
   :meth:`ParamGuard.repair` copies them back from a reference filter built
-  from the same configuration at initialisation (itself CRC-checked).
+  from the same configuration at initialisation (itself CRC-checked). A legitimate
+  change (a MAVLink parameter) goes through :meth:`ParamGuard.apply_parameter`, which
+  changes the filter and the reference together and takes both CRCs again.
 * **State and covariance** change every step, so a CRC only protects them *at
   rest*: :meth:`ParamGuard.seal` after the frame's filter work, :meth:`ParamGuard.verify`
   before the next; a mismatch means the memory changed between frames.
@@ -65,6 +67,7 @@ from operator import attrgetter
 import numpy as np
 
 from flight.fsw.scalar_seal import ScalarSeal
+from flight.nav import mekf_config
 from flight.nav.mekf import Mekf
 
 try:
@@ -314,6 +317,28 @@ class ParamGuard:
             np.copyto(dst, src)
         self.repairs += 1
         return self._param_crc(mk) == self.crc
+
+    def apply_parameter(self, key: str, value: float, source: str = "PARAM_SET") -> None:
+        """A legitimate change of the tunable ``key`` (:data:`flight.nav.mekf_config.TUNABLES`,
+        dotted) to ``value``, in its config unit: validated as the config is
+        (:func:`flight.nav.mekf_config.with_value`, ConfigError naming ``source`` and the
+        key), then applied to the filter AND to the reference (:meth:`Mekf.retune`: the
+        compiled propagate and updates read the new values from the next call), and the
+        CRC of both taken again, so the next :meth:`check` sees no upset and a later flip
+        is repaired to the NEW value. Refused (ValueError, nothing changed) while a
+        parameter upset is pending: taking the CRC then would make a flipped value golden
+        (the frame start repairs it first). Call it inside the filter-operation discipline
+        (the App: ``_filter_enter`` / ``_filter_leave``). Ground-command path: allocates."""
+        mk, ref = self.mk, self._ref
+        if self._param_crc(mk) != self.crc or self._param_crc(ref) != self._ref_crc:
+            raise ValueError("a parameter upset is pending repair; try again")
+        cfg = mekf_config.with_value(mk.config, key, value, source)
+        ref.retune(cfg)  # both filters hold equal configs: neither retune can refuse alone
+        mk.retune(cfg)
+        self.crc = self._param_crc(mk)
+        self._ref_crc = self._param_crc(ref)
+        if self._ref_crc != self.crc:  # (as at construction: a defect, not an upset)
+            raise ValueError("apply_parameter: filter and reference parameters differ")
 
     def _state_crc(self) -> int:
         mk = self.mk

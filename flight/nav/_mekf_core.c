@@ -1743,7 +1743,6 @@ typedef struct {
     Arr thr[3];           /* InnovationStats.threshold of position, velocity, quaternion */
     Arr rate[3];          /* the rate linearisation point's u7_lin, rate_fast, rate_slow */
     Arr plausible;        /* Health's bound of a plausible estimate per error state */
-    double q_bg, q_ba;    /* bias random walks: gyro (rad/s^2)^2/Hz, accel (m/s^3)^2/Hz */
     Py_ssize_t i_bg, i_ba; /* first state of b_g and b_a, or -1 */
     PyObject *stats;      /* the filter's InnovationStats tuple */
     PyObject *status_cache, *status_fn; /* layout._STATUS_CACHE and layout._status_word */
@@ -1789,7 +1788,6 @@ static PyObject *ws_new(PyTypeObject *type, PyObject *args, PyObject *kw)
     memset(w->rate, 0, sizeof(w->rate));
     memset(&w->plausible, 0, sizeof(w->plausible));
     w->bound = 0;
-    w->q_bg = w->q_ba = 0.0;
     w->i_bg = w->i_ba = -1;
     w->stats = w->status_cache = w->status_fn = NULL;
     w->rej_gate = w->rej_invalid = w->rej_none = NULL;
@@ -2134,7 +2132,7 @@ enum {
     K_IMU_SAMPLES, K_DIM, K_NIS, K_TEST_RATIO, K_ACCEPTED, K_CONSEC, K_LAST_REJECT,
     K_CHECK_INVARIANTS, K_DECLARE_DIVERGENCE, K_UPDATE_EARTH, K_INVALID_INNOVATION, K_REJECT,
     K_INERTIAL, K_RATE_TAU, K_RATE_QUIET_S, K_RATE_MEMORY, K_RATE_CHANGE, K_FREE_FALL, K_RATE_K,
-    K_RATE_N, K_RATE_CHANGE_T, K_RATE_QUIET, K_PD_CHECK_T, K_NKEYS
+    K_RATE_N, K_RATE_CHANGE_T, K_RATE_QUIET, K_PD_CHECK_T, K_Q_BG, K_Q_BA, K_NKEYS
 };
 static const char *const key_names[K_NKEYS] = {
     "_st", "t_s", "counters", "_imu_dirty", "dt_nominal_s", "max_gap_s", "_max_w2", "_max_f2",
@@ -2146,7 +2144,7 @@ static const char *const key_names[K_NKEYS] = {
     "test_ratio", "accepted", "consecutive_gate", "last_reject", "_check_invariants",
     "_declare_divergence", "_update_earth", "_invalid_innovation", "_reject", "inertial",
     "rate_tau_s", "rate_quiet_s", "rate_memory_s", "_rate_change", "free_fall", "_rate_k",
-    "_rate_n", "_rate_change_t", "_rate_quiet", "_pd_check_t",
+    "_rate_n", "_rate_change_t", "_rate_quiet", "_pd_check_t", "q_gyro_bias", "q_accel_bias",
 };
 static PyObject *K[K_NKEYS]; /* interned at module initialisation */
 
@@ -2522,16 +2520,17 @@ static int update_window(PyObject *d, double t_meas, double sum, double var)
 }
 
 /* Propagation._add_bias_walk(h): P_bg,bg += q_bg h I and P_ba,ba += q_ba h I on the
- * diagonal (the same additions in the same order as the Python). */
-static void bias_walk(Workspace *w, double h)
+ * diagonal (the same additions in the same order as the Python); q_bg, q_ba the filter's
+ * q_gyro_bias and q_accel_bias as read at this call (a parameter change applies at once). */
+static void bias_walk(Workspace *w, double h, double q_bg, double q_ba)
 {
     double *p = w->a[W_P].p;
     const Py_ssize_t n = w->n;
-    double dq = w->q_bg * h;
+    double dq = q_bg * h;
     if (w->i_bg >= 0)
         for (Py_ssize_t j = w->i_bg; j < w->i_bg + 3; j++)
             p[j * (n + 1)] += dq;
-    dq = w->q_ba * h;
+    dq = q_ba * h;
     if (w->i_ba >= 0)
         for (Py_ssize_t j = w->i_ba; j < w->i_ba + 3; j++)
             p[j * (n + 1)] += dq;
@@ -2776,7 +2775,8 @@ PyDoc_STRVAR(ws_propagate_doc,
 "\n"
 "Mekf.propagate of one nominal IMU sample in one call: input conversion and checks,\n"
 "counters, the IMU correction refresh, the rate linearisation point, imu_sample, the\n"
-"gyro and accelerometer bias random walks (bind's q_bg, q_ba), step,\n"
+"gyro and accelerometer bias random walks (the filter's q_gyro_bias, q_accel_bias,\n"
+"read at each call), step,\n"
 "time and the 10 Hz integrity check (its repairs through the filter's _check_invariants).\n"
 "None (nothing changed) for every other\n"
 "sample (bad input, time backwards or jumping, a coasted gap, the 1 Hz gravity-gradient\n"
@@ -2787,7 +2787,7 @@ static PyObject *py_ws_propagate(Workspace *w, PyObject *const *args, Py_ssize_t
     if (check_nargs(nargs, 4, "propagate") < 0)
         return NULL;
     PyObject *m = args[0], *t_obj = args[1], *d = NULL;
-    double y[6], t0, max_gap, max_w2, max_f2, dtn, phi_h, ggrad_t, inv_check_t;
+    double y[6], t0, max_gap, max_w2, max_f2, dtn, phi_h, ggrad_t, inv_check_t, q_bg, q_ba;
     long st, degree, step_flags;
     int use_rate_point, have_prev, dirty, accumulate;
     if (!PyFloat_CheckExact(t_obj) || !floats_of(args[2], y, 3) || !floats_of(args[3], y + 3, 3)
@@ -2795,7 +2795,8 @@ static PyObject *py_ws_propagate(Workspace *w, PyObject *const *args, Py_ssize_t
         || dget(d, K_MAX_GAP, &max_gap) || dget(d, K_MAX_W2, &max_w2)
         || dget(d, K_MAX_F2, &max_f2) || dget(d, K_DTN, &dtn) || dget(d, K_PHI_H, &phi_h)
         || dget(d, K_GGRAD_T, &ggrad_t) || dget(d, K_INV_CHECK_T, &inv_check_t)
-        || lget(d, K_DEGREE, &degree) || lget(d, K_STEP_FLAGS, &step_flags)
+        || dget(d, K_Q_BG, &q_bg) || dget(d, K_Q_BA, &q_ba) || lget(d, K_DEGREE, &degree)
+        || lget(d, K_STEP_FLAGS, &step_flags)
         || bget(d, K_RATE_POINT, &use_rate_point) || bget(d, K_HAVE_PREV, &have_prev)
         || bget(d, K_IMU_DIRTY, &dirty) || bget(d, K_ACCUMULATE, &accumulate)
         || degree < 0 || degree > 6)
@@ -2850,8 +2851,8 @@ static PyObject *py_ws_propagate(Workspace *w, PyObject *const *args, Py_ssize_t
         goto error;
     if (lget(d, K_ST, &st))
         goto error;
-    if (w->q_bg > 0.0 || w->q_ba > 0.0) /* Propagation._step: the walks before the step */
-        bias_walk(w, h);
+    if (q_bg > 0.0 || q_ba > 0.0) /* Propagation._step: the walks before the step */
+        bias_walk(w, h, q_bg, q_ba);
     if (st & ST_REINIT) {
         ws_step_core(w, h, hp, have_prev, (int)degree, 0);
     } else {
@@ -2886,34 +2887,31 @@ error:
 
 PyDoc_STRVAR(ws_bind_doc,
 "bind(thresholds, stats, status_cache, status_word, reject_gate, reject_invalid,\n"
-"     reject_none, rate, plausible_lim, q_bg, q_ba, i_bg, i_ba)\n"
+"     reject_none, rate, plausible_lim, i_bg, i_ba)\n"
 "\n"
 "What propagate / gps / quaternion need besides the filter's attributes: the gate\n"
 "thresholds by dimension of position, velocity and quaternion (three float64 (4,)\n"
 "arrays), the InnovationStats tuple, layout._STATUS_CACHE and layout._status_word, and\n"
 "the Reject members GATE, INVALID and NONE, and the rate linearisation point's arrays\n"
-"(u7_lin, rate_fast, rate_slow), and Health's plausible_lim, and the bias random walks\n"
-"of propagate: the gyro's and accelerometer's spectral densities q_bg ((rad/s^2)^2/Hz)\n"
-"and q_ba ((m/s^3)^2/Hz), >= 0, and the first state of b_g and b_a (-1: not estimated).\n"
-"Once, by Mekf.__init__.");
+"(u7_lin, rate_fast, rate_slow), and Health's plausible_lim, and the first state of b_g\n"
+"and b_a (-1: not estimated) for propagate's bias random walks (their densities are the\n"
+"filter's q_gyro_bias and q_accel_bias, read at each call: a parameter change reaches\n"
+"the compiled propagate at once). Once, by Mekf.__init__.");
 
 static PyObject *py_ws_bind(Workspace *w, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 13, "bind") < 0)
+    if (check_nargs(nargs, 11, "bind") < 0)
         return NULL;
     if (w->bound) {
         PyErr_SetString(PyExc_RuntimeError, "bind: already bound");
         return NULL;
     }
-    const double q_bg = PyFloat_AsDouble(args[9]), q_ba = PyFloat_AsDouble(args[10]);
-    const Py_ssize_t i_bg = PyLong_AsSsize_t(args[11]), i_ba = PyLong_AsSsize_t(args[12]);
+    const Py_ssize_t i_bg = PyLong_AsSsize_t(args[9]), i_ba = PyLong_AsSsize_t(args[10]);
     if (PyErr_Occurred())
         return NULL;
-    if (!(q_bg >= 0.0 && q_bg < INFINITY && q_ba >= 0.0 && q_ba < INFINITY)
-        || i_bg < -1 || i_bg + 3 > w->n || i_ba < -1 || i_ba + 3 > w->n
-        || (q_bg > 0.0 && i_bg < 0) || (q_ba > 0.0 && i_ba < 0)) {
-        PyErr_SetString(PyExc_ValueError, "bind: bias walks must be finite and >= 0, each "
-                                          "with its block's first state in range");
+    if (i_bg < -1 || i_bg + 3 > w->n || i_ba < -1 || i_ba + 3 > w->n) {
+        PyErr_SetString(PyExc_ValueError, "bind: the first state of b_g and b_a must be -1 "
+                                          "or within the state");
         return NULL;
     }
     PyObject *thr = args[0];
@@ -2947,8 +2945,6 @@ static PyObject *py_ws_bind(Workspace *w, PyObject *const *args, Py_ssize_t narg
         Py_INCREF(args[1 + i]);
         *dst[i] = args[1 + i];
     }
-    w->q_bg = q_bg;
-    w->q_ba = q_ba;
     w->i_bg = i_bg;
     w->i_ba = i_ba;
     w->bound = 1;

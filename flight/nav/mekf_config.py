@@ -8,14 +8,17 @@ the default, and unknown keys are errors naming the key and the file.
 
 from __future__ import annotations
 
+import copy
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from flight.config import ConfigError, Field, in_range, load, merge, non_negative, one_of, positive, validate
+from flight.config import (REQUIRED, ConfigError, Field, check_value, in_range, load, merge,
+                           non_negative, one_of, positive, validate)
 
-__all__ = ["SCHEMA", "DEFAULT_PATH", "BLOCK_NAMES", "load_config", "default_config",
-           "config_from_mapping", "check_reduction"]
+__all__ = ["SCHEMA", "DEFAULT_PATH", "BLOCK_NAMES", "TUNABLES", "load_config", "default_config",
+           "config_from_mapping", "check_reduction", "field", "with_value"]
 
 DEFAULT_PATH = Path(__file__).parent.parent / "data" / "mekf_default.toml"
 
@@ -34,6 +37,26 @@ def _blocks(x):
 
 def _sigma(unit: str) -> Field:
     return Field(float, check=non_negative, unit=unit)
+
+
+MAX_NOISE_DENSITY = 1.0
+"""Upper bound of every process-noise spectral density, in its key's unit (m/s^2/sqrt(Hz),
+rad/s/sqrt(Hz), rad/s^2/sqrt(Hz), m/s^3/sqrt(Hz)): 57 times the paper's white noise
+(0.0175, Table 1) and far beyond any MEMS bias walk (~1e-5 .. 1e-3); a larger value is a
+typo or an upset of the uploaded number, not a sensor."""
+MEASUREMENT_SIGMA_MAX = {"gps_position_m": 1000.0, "gps_velocity_m_s": 100.0,
+                         "quaternion_rad": math.pi}
+"""Upper bound of each measurement sigma (the lower bound is an open 0): a GPS position
+sigma of 1 km and a velocity sigma of 100 m/s carry almost no information in orbit, and an
+attitude sigma above pi rad is no measurement."""
+
+
+def _density(unit: str, default: Any = REQUIRED, doc: str = "") -> Field:
+    return Field(float, default, check=in_range(0.0, MAX_NOISE_DENSITY), unit=unit, doc=doc)
+
+
+def _meas_sigma(key: str, unit: str) -> Field:
+    return Field(float, check=in_range(0.0, MEASUREMENT_SIGMA_MAX[key], open_lo=True), unit=unit)
 
 
 SCHEMA: dict[str, Any] = {
@@ -152,20 +175,20 @@ SCHEMA: dict[str, Any] = {
         "gyro_nonorthogonality_rad": _sigma("rad"),
     },
     "measurement_sigma": {
-        "gps_position_m": Field(float, check=positive, unit="m"),
-        "gps_velocity_m_s": Field(float, check=positive, unit="m/s"),
-        "quaternion_rad": Field(float, check=positive, unit="rad"),
+        "gps_position_m": _meas_sigma("gps_position_m", "m"),
+        "gps_velocity_m_s": _meas_sigma("gps_velocity_m_s", "m/s"),
+        "quaternion_rad": _meas_sigma("quaternion_rad", "rad"),
     },
     "process_noise": {
-        "accel_m_s2_per_sqrt_hz": _sigma("m/s^2/sqrt(Hz)"),
-        "gyro_rad_s_per_sqrt_hz": _sigma("rad/s/sqrt(Hz)"),
-        "gyro_bias_rad_s2_per_sqrt_hz": Field(
-            float, 0.0, check=non_negative, unit="rad/s^2/sqrt(Hz)",
+        "accel_m_s2_per_sqrt_hz": _density("m/s^2/sqrt(Hz)"),
+        "gyro_rad_s_per_sqrt_hz": _density("rad/s/sqrt(Hz)"),
+        "gyro_bias_rad_s2_per_sqrt_hz": _density(
+            "rad/s^2/sqrt(Hz)", 0.0,
             doc="gyro bias random walk (rate random walk, IEEE Std 952 K): the b_g "
                 "variance grows by its square times the step, for long runs where the "
                 "bias is not a constant (0: a constant bias, the paper's model)"),
-        "accel_bias_m_s3_per_sqrt_hz": Field(
-            float, 0.0, check=non_negative, unit="m/s^3/sqrt(Hz)",
+        "accel_bias_m_s3_per_sqrt_hz": _density(
+            "m/s^3/sqrt(Hz)", 0.0,
             doc="accelerometer bias random walk: the b_a variance grows by its square "
                 "times the step (0: a constant bias, the paper's model)"),
     },
@@ -237,3 +260,34 @@ def load_config(path: str | Path) -> dict[str, Any]:
 def config_from_mapping(overrides: dict[str, Any], source: str = "<overrides>") -> dict[str, Any]:
     """Validate a raw mapping merged over the default (for scenarios and tests)."""
     return check_reduction(validate(merge(_default_raw(), overrides), SCHEMA, source), source)
+
+
+TUNABLES = ("process_noise.accel_m_s2_per_sqrt_hz", "process_noise.gyro_rad_s_per_sqrt_hz",
+            "process_noise.gyro_bias_rad_s2_per_sqrt_hz",
+            "process_noise.accel_bias_m_s3_per_sqrt_hz", "measurement_sigma.gps_position_m",
+            "measurement_sigma.gps_velocity_m_s", "measurement_sigma.quaternion_rad",
+            "gate.gps_position_sigma", "gate.gps_velocity_sigma", "gate.quaternion_sigma",
+            "gate.vector_sigma")
+"""The keys a running filter may change (:meth:`flight.nav.mekf.Mekf.retune`, the MAVLink
+parameters of the App): noise and gate values only, never the layout, the time base or the
+prior, which the state and covariance were built with."""
+
+
+def field(key: str) -> Field:
+    """The schema :class:`~flight.config.Field` of a dotted key (``"gate.vector_sigma"``)."""
+    table, name = key.split(".")
+    return SCHEMA[table][name]
+
+
+def with_value(cfg: dict[str, Any], key: str, value: float, source: str) -> dict[str, Any]:
+    """A copy of the validated ``cfg`` with the tunable ``key`` set to ``value``, checked
+    as a file's value is (the key's field, then :func:`check_reduction`: a bias walk
+    without its block is refused): the one validation of a runtime change. Raises
+    :class:`~flight.config.ConfigError` naming ``source`` and the key; ``cfg`` is unchanged.
+    Works on the vehicle file's ``[mekf]`` table (no ``epoch.utc``) and on a filter's config."""
+    if key not in TUNABLES:
+        raise ConfigError(source, key, f"not a tunable (tunables: {', '.join(TUNABLES)})")
+    table, name = key.split(".")
+    out = copy.deepcopy(cfg)
+    out[table][name] = check_value(value, field(key), source, key)
+    return check_reduction(out, source)

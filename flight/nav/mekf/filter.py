@@ -18,7 +18,8 @@ import numpy as np
 from flight.math import frames, quat
 from flight.nav import mekf_kernels as kern
 from flight.core.chi2 import gate_threshold
-from flight.nav.mekf_config import BLOCK_NAMES, config_from_mapping, default_config, load_config
+from flight.nav.mekf_config import (BLOCK_NAMES, TUNABLES, config_from_mapping, default_config,
+                                    load_config)
 from flight.math.timesys import Epoch
 from flight.nav.mekf.propagation import Propagation
 from flight.nav.mekf.fusion import Fusion
@@ -80,10 +81,6 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self.rate_tau_s = fcfg["rate_linearisation_tau_s"]
         self.rate_quiet_s = fcfg["rate_quiet_s"]
         self.rate_memory_s = fcfg["rate_memory_s"]
-        # a rate change: the fast average leaves the slow mean by rate_change_sigma of
-        # its sigmas, sigma_sample / sqrt(n_f) = q_g / sqrt(n_f dt) (rad/s)
-        self._rate_change = (fcfg["rate_change_sigma"]
-                             * cfg["process_noise"]["gyro_rad_s_per_sqrt_hz"])
         # covariance reset Jacobian of the attitude reset: G = I - [da/2 x], or I
         self.reset_jacobian = fcfg["attitude_covariance_reset"] == "jacobian"
         # hot-path backend: the compiled kernels or their numpy reference (same arithmetic)
@@ -141,16 +138,6 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         # ---- covariance
         self.P = np.zeros((n, n))
         self.P0_diag = self._initial_variances(cfg["initial_sigma"])
-        pn = cfg["process_noise"]
-        self.q_accel = pn["accel_m_s2_per_sqrt_hz"] ** 2  # (m/s^2)^2 / Hz
-        self.q_gyro = pn["gyro_rad_s_per_sqrt_hz"] ** 2  # (rad/s)^2 / Hz
-        if fcfg["omitted"] == "process_noise":  # omitted blocks absorbed by added white noise
-            self.q_accel += fcfg["omitted_accel_noise_m_s2_per_sqrt_hz"] ** 2
-            self.q_gyro += fcfg["omitted_gyro_noise_rad_s_per_sqrt_hz"] ** 2
-        # gyro bias random walk, (rad/s^2)^2 / Hz: b_g' = w_b (_add_bias_walk)
-        self.q_gyro_bias = pn["gyro_bias_rad_s2_per_sqrt_hz"] ** 2
-        # accelerometer bias random walk, (m/s^3)^2 / Hz: b_a' = w_a (_add_bias_walk)
-        self.q_accel_bias = pn["accel_bias_m_s3_per_sqrt_hz"] ** 2
         self._p_flat = self.P.reshape(-1)  # a view: P is contiguous and never rebound
         self._bg_diag = (tuple(i * (n + 1) for i in range(self.index["b_g"].start,
                                                           self.index["b_g"].stop))
@@ -158,19 +145,10 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self._ba_diag = (tuple(i * (n + 1) for i in range(self.index["b_a"].start,
                                                           self.index["b_a"].stop))
                          if "b_a" in self.index else ())
-        ms = cfg["measurement_sigma"]
-        self.r_pos_var = ms["gps_position_m"] ** 2
-        self.r_vel_var = ms["gps_velocity_m_s"] ** 2
-        self.r_quat_var = ms["quaternion_rad"] ** 2
 
-        # ---- gates
+        # ---- noise and gates (the tunables: _load_tunables, retune)
         self.stats = tuple(InnovationStats() for _ in Meas)
-        gates = cfg["gate"]
-        for kind, key in ((Meas.POSITION, "gps_position_sigma"),
-                          (Meas.VELOCITY, "gps_velocity_sigma"),
-                          (Meas.QUATERNION, "quaternion_sigma"), (Meas.VECTOR, "vector_sigma")):
-            for dof in (1, 2, 3):
-                self.stats[kind].threshold[dof] = gate_threshold(gates[key], dof)
+        self._load_tunables(cfg)
 
         # ---- status and counters
         self._st = _NOT_INIT
@@ -407,7 +385,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
             self._ws.bind(tuple(self.stats[k].threshold for k in range(3)), self.stats,
                           _layout._STATUS_CACHE, _status_word, Reject.GATE, Reject.INVALID,
                           Reject.NONE, (self._u7_lin, self._rate_fast, self._rate_slow),
-                          self._plausible_lim, float(self.q_gyro_bias), float(self.q_accel_bias),
+                          self._plausible_lim,
                           self.index["b_g"].start if "b_g" in self.index else -1,
                           self.index["b_a"].start if "b_a" in self.index else -1)
         # attitudes from directions with a b_q block (a consider state, mekf_config): b_q is
@@ -421,6 +399,61 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
                           | (_WF_ATTCORR if self.rate_tau_s > 0.0 else 0)
                           | (_WF_LEVER if self._has_lever_arm else 0))
+
+    def _load_tunables(self, cfg: Mapping[str, Any]) -> None:
+        """The values of :data:`flight.nav.mekf_config.TUNABLES` from ``cfg``: the white and
+        bias-walk noise densities squared, the measurement variances, the gate thresholds
+        (written in place: the compiled workspace holds their buffers) and the rate-change
+        bound of the rate estimate (from the gyro white noise)."""
+        fcfg, pn = cfg["filter"], cfg["process_noise"]
+        self.q_accel = pn["accel_m_s2_per_sqrt_hz"] ** 2  # (m/s^2)^2 / Hz
+        self.q_gyro = pn["gyro_rad_s_per_sqrt_hz"] ** 2  # (rad/s)^2 / Hz
+        if fcfg["omitted"] == "process_noise":  # omitted blocks absorbed by added white noise
+            self.q_accel += fcfg["omitted_accel_noise_m_s2_per_sqrt_hz"] ** 2
+            self.q_gyro += fcfg["omitted_gyro_noise_rad_s_per_sqrt_hz"] ** 2
+        # gyro bias random walk, (rad/s^2)^2 / Hz: b_g' = w_b (_add_bias_walk; the compiled
+        # propagate reads the attribute at every call too)
+        self.q_gyro_bias = pn["gyro_bias_rad_s2_per_sqrt_hz"] ** 2
+        # accelerometer bias random walk, (m/s^3)^2 / Hz: b_a' = w_a (_add_bias_walk)
+        self.q_accel_bias = pn["accel_bias_m_s3_per_sqrt_hz"] ** 2
+        # a rate change: the fast average leaves the slow mean by rate_change_sigma of
+        # its sigmas, sigma_sample / sqrt(n_f) = q_g / sqrt(n_f dt) (rad/s)
+        self._rate_change = fcfg["rate_change_sigma"] * pn["gyro_rad_s_per_sqrt_hz"]
+        ms = cfg["measurement_sigma"]
+        self.r_pos_var = ms["gps_position_m"] ** 2
+        self.r_vel_var = ms["gps_velocity_m_s"] ** 2
+        self.r_quat_var = ms["quaternion_rad"] ** 2
+        gates = cfg["gate"]
+        for kind, key in ((Meas.POSITION, "gps_position_sigma"),
+                          (Meas.VELOCITY, "gps_velocity_sigma"),
+                          (Meas.QUATERNION, "quaternion_sigma"), (Meas.VECTOR, "vector_sigma")):
+            for dof in (1, 2, 3):
+                self.stats[kind].threshold[dof] = gate_threshold(gates[key], dof)
+
+    def retune(self, config: Mapping[str, Any]) -> None:
+        """Take the tunables of ``config`` (validated, e.g. by
+        :func:`flight.nav.mekf_config.with_value`), which must equal this filter's config
+        in every other key (ValueError otherwise, nothing changed): noise densities,
+        measurement sigmas and gates apply from the next propagate or update, on both
+        backends (the discrete Q of the current step length is rebuilt now). State and
+        covariance are untouched. Not for the cyclic path (a ground command: it allocates).
+        A filter under :class:`flight.fsw.param_guard.ParamGuard` is retuned through
+        :meth:`ParamGuard.apply_parameter`, which keeps its CRC and reference in step."""
+        def strip(c):
+            out = copy.deepcopy(dict(c))
+            for key in TUNABLES:
+                table, name = key.split(".")
+                out[table] = dict(out[table])
+                out[table].pop(name, None)
+            return out
+
+        if strip(config) != strip(self.config):
+            raise ValueError("retune: the new config differs in a key that is not a tunable "
+                             f"({', '.join(TUNABLES)})")
+        self.config = copy.deepcopy(dict(config))
+        self._load_tunables(self.config)
+        if math.isfinite(self._phi_h):  # Q of the current step (else built at the first step)
+            self._process_noise(self._phi_h)
 
     def _initial_variances(self, s: Mapping[str, float]) -> np.ndarray:
         per_block = {
