@@ -50,6 +50,10 @@ class Qgc:
             raw["telemetry"]["rates_hz"] = rates
         self.app = App(config_from_mapping(raw, "<qgc>"), "<qgc>", simulated=True,
                        log=lambda m: None)
+        # MAVLink 2 before signing: mavutil's switch at the first MAVLink 2 byte received
+        # builds a new encoder without the signing setup (unless MAVLINK20 is already set in
+        # the environment, as another test may have left it), and the commands go unsigned
+        self.conn.auto_mavlink_version(b"\xfd")
         self.conn.setup_signing(signing.derive_key(mission, signing.UPLINK), sign_outgoing=True,
                                 allow_unsigned_callback=lambda mav, msgid: True)
         self.seen: dict[str, list] = {}

@@ -74,11 +74,8 @@ class TelemetryTasks:
                                         else mav.MAV_RESULT_FAILED)
         self.telemetry.register_command(mav.MAV_CMD_HALFSAT_RESET_FILTER, self._cmd_reset_filter)
         self.telemetry.register_command(mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, self._cmd_reboot)
-        self._health_params()
+        self._link_params()
         self._event_rec = EventRecord()
-
-    HEARTBEAT_LIMIT_S = (0.001, 600.0)
-    """Range of the heartbeat-limit parameters (s)."""
 
     def task_nav_snapshot(self) -> None:
         """Fill the preallocated NavSnapshot for telemetry."""

@@ -55,13 +55,13 @@ import math
 from collections.abc import Sequence
 from enum import IntEnum
 
-from flight.config import ConfigError, Field, positive
+from flight.config import ConfigError, Field, in_range, positive
 from flight.fsw.events import EventCode, Severity
 from flight.fsw.executive import NS_PER_S, Executive, Mode, Task
 from flight.fsw.scalar_seal import ScalarSeal
 from flight.fsw.watchdog import Notifier
 
-__all__ = ["Beat", "Health", "SCHEMA"]
+__all__ = ["Beat", "Health", "SCHEMA", "HEARTBEAT_RANGE_S"]
 
 _WARNING = int(Severity.WARNING)
 _ERROR = int(Severity.ERROR)
@@ -84,14 +84,20 @@ class Beat(IntEnum):
     FATAL = 2
 
 
+HEARTBEAT_RANGE_S = (0.001, 600.0)
+"""Range of every heartbeat limit (s): a millisecond (a 1 kHz frame) to ten minutes."""
+
 SCHEMA = {
     "critical": Field(list, [], item=str,
                       doc="tasks whose failure stops watchdog petting and enters SAFE mode"),
     "heartbeat_tasks": Field(list, [], item=str, doc="tasks with heartbeat limits"),
-    "heartbeat_warn_s": Field(list, [], item=float, unit="s"),
-    "heartbeat_fatal_s": Field(list, [], item=float, unit="s"),
+    "heartbeat_warn_s": Field(list, [], item=float, check=in_range(*HEARTBEAT_RANGE_S),
+                              unit="s"),
+    "heartbeat_fatal_s": Field(list, [], item=float, check=in_range(*HEARTBEAT_RANGE_S),
+                               unit="s"),
 }
-"""``[health]`` table: three parallel lists form the heartbeat table."""
+"""``[health]`` table: three parallel lists form the heartbeat table (each limit in
+:data:`HEARTBEAT_RANGE_S`, ``0 < warn < fatal``: ``flight.app.vehicle_config``)."""
 
 
 class _Entry:
