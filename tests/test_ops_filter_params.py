@@ -323,3 +323,27 @@ def test_a_power_cut_in_the_middle_of_the_save_keeps_the_old_file(qgc, monkeypat
     finally:
         q2.close()
 
+
+
+def test_without_the_guard_a_set_still_reaches_the_filter(tmp_path):
+    """guard.enabled = false: the filter is retuned directly (no reference to follow)."""
+    from flight.app.app import App
+
+    raw = tomllib.loads(EMULATED.read_text())
+    raw["vehicle"]["state_dir"] = str(tmp_path)
+    raw["downlink"].update(url="udpout:127.0.0.1:9", key_file=str(tmp_path / "k.key"))
+    raw["guard"] = {"enabled": False}
+    app = App(config_from_mapping(raw, "<t>"), "<t>", simulated=True, log=lambda m: None)
+    try:
+        for _ in range(6000):
+            if app.initialized:
+                break
+            app.exe.step()
+        assert app.initialized and app.guard is None
+        ok, why = app.telemetry.params.set("NAV_R_POS", 6.0)
+        assert ok, why
+        assert app.mekf.r_pos_var == 36.0 and app.mekf.config["measurement_sigma"][
+            "gps_position_m"] == 6.0
+        assert not app.telemetry.params.set("NAV_Q_GBIAS", float("nan"))[0]
+    finally:
+        app.ckpt_writer.close()
