@@ -48,9 +48,12 @@ Units out (SI): latitude / longitude rad (from deg * 1e8), heights m
 Fix2's optional ECEF block position m (from mm) and velocity m/s;
 covariances m^2, (m/s)^2, m^2/s; magnetic field nT (from gauss, 1 G =
 1e5 nT; the message gives the sensor's body frame), covariance nT^2.
-Covariance arrays follow the UAVCAN convention: length 0 = unknown (NaN
-matrix), 1 = scalar variance on the diagonal, N = diagonal, N^2 = full
-row-major matrix; any other length is kept raw with the matrix NaN.
+Covariance arrays follow the UAVCAN matrix convention (specification,
+"Application level conventions", "Matrix representation"): length 0 =
+unknown (NaN matrix), 1 = scalar variance on the diagonal, N = diagonal,
+N(N+1)/2 = symmetric, upper-right triangle row-major (21 for Fix2's 6x6, 6
+for the magnetometer's 3x3), N^2 = full row-major matrix; any other length
+is kept raw with the matrix NaN.
 Timestamps: ``timestamp_us`` (network-synchronised, 0 = unknown) and
 ``gnss_timestamp_us`` in the time scale named by ``gnss_time_standard``
 (0 none, 1 TAI, 2 UTC, 3 GPS), microseconds since 1970-01-01.
@@ -211,7 +214,14 @@ class _Reader:
 
 
 def _fill_cov(raw: list[float], n_raw: int, dim: int, scale: float, out: np.ndarray) -> None:
-    """UAVCAN covariance array (length 0, 1, dim or dim^2) -> full matrix ``out``."""
+    """UAVCAN packed square matrix -> full ``dim`` x ``dim`` matrix ``out`` (times ``scale``).
+
+    DroneCAN specification, "Application level conventions", "Matrix representation":
+    1 element = scalar matrix, ``dim`` = diagonal, ``dim (dim + 1) / 2`` = symmetric
+    matrix given by its upper-right triangle in row-major order, ``dim^2`` = full matrix
+    in row-major order. Any other length (0 included: the spec's zero matrix is no usable
+    covariance, and receivers send it for "unknown") gives a NaN matrix.
+    """
     if n_raw == 1:
         out.fill(0.0)
         for i in range(dim):
@@ -220,6 +230,14 @@ def _fill_cov(raw: list[float], n_raw: int, dim: int, scale: float, out: np.ndar
         out.fill(0.0)
         for i in range(dim):
             out[i, i] = raw[i] * scale
+    elif n_raw == dim * (dim + 1) // 2:
+        k = 0
+        for i in range(dim):
+            for j in range(i, dim):
+                v = raw[k] * scale
+                out[i, j] = v
+                out[j, i] = v
+                k += 1
     elif n_raw == dim * dim:
         for i in range(dim):
             for j in range(dim):

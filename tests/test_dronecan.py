@@ -186,21 +186,25 @@ def test_fix_1060_matches_dronecan():
     assert not f.has_ecef
 
 
-@settings(max_examples=40, deadline=None)
-@given(b=st.lists(finite16, min_size=3, max_size=3), sid=st.integers(0, 255),
-       cov=st.sampled_from([[], [1e-3], [1e-3, 2e-3, 3e-3], [0.5] * 9]), old=st.booleans())
-def test_magnetic_field_matches_dronecan(b, sid, cov, old):
-    """REQ-DC-MAG: MagneticFieldStrength(2) in gauss -> nT (1 G = 1e5 nT)."""
+def _mag_roundtrip(old, b, cov, sid, node, tid):
+    """(dronecan's decode, ours) of one MagneticFieldStrength (old) / ...2 transfer."""
     if old:
         msg = AHRS.MagneticFieldStrength(magnetic_field_ga=b, magnetic_field_covariance=cov)
     else:
         msg = AHRS.MagneticFieldStrength2(sensor_id=sid, magnetic_field_ga=b,
                                           magnetic_field_covariance=cov)
-    frames = frames_of(msg, 99, 30)
-    ref = reference_decode(frames)
+    frames = frames_of(msg, node, tid)
     dec = dc.DronecanDecoder()
     assert feed_all(dec, frames)[-1] == Status.OK
-    m = dec.mag
+    return reference_decode(frames), dec.mag
+
+
+@settings(max_examples=40, deadline=None)
+@given(b=st.lists(finite16, min_size=3, max_size=3), sid=st.integers(0, 255),
+       cov=st.sampled_from([[], [1e-3], [1e-3, 2e-3, 3e-3], [0.5] * 9]), old=st.booleans())
+def test_magnetic_field_matches_dronecan(b, sid, cov, old):
+    """REQ-DC-MAG: MagneticFieldStrength(2) in gauss -> nT (1 G = 1e5 nT)."""
+    ref, m = _mag_roundtrip(old, b, cov, sid, 99, 30)
     assert m.b_nt.tolist() == [v * 1e5 for v in ref.magnetic_field_ga]
     assert m.sensor_id == (-1 if old else sid)
     assert m.cov_len == len(cov)
@@ -209,6 +213,75 @@ def test_magnetic_field_matches_dronecan(b, sid, cov, old):
         assert np.array_equal(m.cov_nt2, np.diag(rc) * 1e10)
     elif len(rc) == 9:
         assert m.cov_nt2.ravel().tolist() == [v * 1e10 for v in rc]
+
+
+def _spd(n, rng, scale):
+    a = rng.normal(size=(n, n))
+    return scale * (a @ a.T + n * np.eye(n))
+
+
+def _from_triangle(values, n):
+    """Independent unpacking (numpy's row-major upper triangle, the spec's order)."""
+    m = np.zeros((n, n))
+    m[np.triu_indices(n)] = values
+    return m + np.triu(m, 1).T
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fix2_packed_symmetric_covariance_matches_dronecan(seed):
+    """REQ-DC-COV: a Fix2 covariance of 21 float16 (6x6 upper triangle, row-major, the
+    spec's symmetric-matrix form) decodes to the full symmetric matrix, equal to the one
+    built from dronecan's decode of the same frames; also inside the ECEF block."""
+    rng = np.random.default_rng(seed)
+    p = _spd(6, rng, 0.5)
+    tri = [_f16(x) for x in p[np.triu_indices(6)]]
+    ecef_tri = [_f16(x) for x in _spd(6, rng, 2.0)[np.triu_indices(6)]]
+    m = GNSS.Fix2(latitude_deg_1e8=4_812_345_678, longitude_deg_1e8=-1_234_567_890,
+                  status=3, covariance=tri, pdop=1.5)
+    m.ecef_position_velocity = [GNSS.ECEFPositionVelocity(
+        velocity_xyz=[1.0, 2.0, 3.0], position_xyz_mm=[4_000_000_000, 1, -2],
+        covariance=ecef_tri)]
+    frames = frames_of(m, 12, seed)
+    ref = reference_decode(frames)
+    assert len(ref.covariance) == 21
+    dec = dc.DronecanDecoder()
+    assert feed_all(dec, frames)[-1] == Status.OK
+    f = dec.fix
+    want = _from_triangle(list(ref.covariance), 6)
+    assert f.cov_len == 21
+    assert np.array_equal(f.cov_pv, want) and np.array_equal(f.cov_pv, f.cov_pv.T)
+    assert np.allclose(f.cov_pv, p, rtol=1e-3)  # float16 of the true matrix
+    e = ref.ecef_position_velocity[0]
+    assert f.ecef_cov_len == 21
+    assert np.array_equal(f.ecef_cov, _from_triangle(list(e.covariance), 6))
+
+
+@pytest.mark.parametrize("old", [False, True])
+def test_magnetic_field_packed_symmetric_covariance_matches_dronecan(old):
+    """REQ-DC-COV: a 6-element magnetometer covariance (3x3 upper triangle) decodes to the
+    symmetric matrix (gauss^2 -> nT^2), not to NaN."""
+    tri = [_f16(x) for x in (4e-6, 1e-6, -5e-7, 9e-6, 2e-7, 1.6e-5)]
+    b = [0.2, -0.1, 0.4]
+    ref, m = _mag_roundtrip(old, b, tri, 3, 50, 1)
+    assert m.cov_len == 6
+    want = _from_triangle(list(ref.magnetic_field_covariance), 3) * 1e10
+    assert np.allclose(m.cov_nt2, want, rtol=1e-12, atol=0)
+    assert np.array_equal(m.cov_nt2, m.cov_nt2.T) and not np.isnan(m.cov_nt2).any()
+
+
+def test_fix_1060_packed_symmetric_position_covariance():
+    """Fix (1060)'s 3x3 blocks use the same convention: 6 elements = upper triangle."""
+    tri = [1.0, 0.5, 0.25, 4.0, 0.125, 9.0]
+    m = GNSS.Fix(latitude_deg_1e8=1, longitude_deg_1e8=2, status=3,
+                 position_covariance=tri, velocity_covariance=[0.01, 0.0, 0.0, 0.02, 0.0, 0.03])
+    frames = frames_of(m, 10, 3)
+    ref = reference_decode(frames)
+    dec = dc.DronecanDecoder()
+    assert feed_all(dec, frames)[-1] == Status.OK
+    c = dec.fix.cov_pv
+    assert np.array_equal(c[:3, :3], _from_triangle(list(ref.position_covariance), 3))
+    assert np.array_equal(c[3:, 3:], _from_triangle(list(ref.velocity_covariance), 3))
+    assert not c[:3, 3:].any()
 
 
 def test_over_virtual_bus_with_interleaved_nodes(vbus):
