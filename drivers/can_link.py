@@ -1,7 +1,8 @@
 """CAN transport (python-can) with a status result instead of exceptions.
 
 Interfaces chosen by config: ``socketcan`` (Linux, e.g. ``can0`` or a
-``vcan0`` virtual device), ``virtual`` (python-can's in-process bus: every
+``vcan0`` virtual device), ``slcan`` (a serial-line adapter, channel =
+its device, bitrate required), ``virtual`` (python-can's in-process bus: every
 bus object on the same channel name sees the others' frames; used by tests
 and HIL), ``udp_multicast`` (python-can's bus over IP multicast between
 processes, channel = multicast group address).
@@ -31,7 +32,7 @@ from flight.config import Field, non_negative, one_of, validate
 
 __all__ = ["CanLink", "SCHEMA", "INTERFACES"]
 
-INTERFACES = ("socketcan", "virtual", "udp_multicast")
+INTERFACES = ("socketcan", "slcan", "virtual", "udp_multicast")
 
 SCHEMA: dict[str, Field] = {
     "interface": Field(str, "socketcan", check=one_of(*INTERFACES)),

@@ -640,13 +640,24 @@ class DronecanDecoder:
 
 
 class DronecanReceiver:
-    """A :class:`CanLink` feeding a :class:`DronecanDecoder` (cyclic use)."""
+    """A :class:`CanLink` feeding a :class:`DronecanDecoder` (cyclic use).
+
+    ``fix_updates`` / ``mag_updates`` count the decoded fixes and field readings;
+    ``fix_t_s`` / ``mag_t_s`` are the clock times of the frames that completed the
+    latest of each. Subclasses see every data frame first in :meth:`_frame`.
+    """
 
     def __init__(self, link: CanLink, decoder: DronecanDecoder | None = None) -> None:
         self.link = link
         self.decoder = decoder or DronecanDecoder()
         self.fix_updates = 0
         self.mag_updates = 0
+        self.fix_t_s = math.nan
+        self.mag_t_s = math.nan
+
+    def _frame(self, msg: Any) -> Status:
+        """One received data frame into the decoder (its status)."""
+        return self.decoder.feed_message(msg)
 
     def poll(self, max_frames: int = 64) -> Status:
         """Drain up to ``max_frames`` frames; OK if a fix or a field reading completed.
@@ -663,10 +674,12 @@ class DronecanReceiver:
                 if msg is None:
                     return st
                 continue  # error frame: counted by the link
-            if dec.feed_message(msg) == Status.OK:
+            if self._frame(msg) == Status.OK:
                 got = True
                 if dec.last_dtid in (DTID_FIX, DTID_FIX2):
                     self.fix_updates += 1
+                    self.fix_t_s = dec.fix.t_s
                 else:
                     self.mag_updates += 1
+                    self.mag_t_s = dec.mag.t_s
         return Status.OK if got else Status.NOT_READY

@@ -83,7 +83,7 @@ def test_emulated_frames_decode_to_the_values_put_in(lat, lon, h, v, b):
     c = frames.ned_to_ecef_matrix(f.lat_rad, f.lon_rad)
     assert np.allclose(c @ f.v_ned_m_s, v, atol=1e-3 * (1 + np.abs(v).max()) * 1e-3 + 2e-3)
     assert cr.unix_us_to_utc(f.gnss_timestamp_us).minus(utc) == pytest.approx(0, abs=1e-6)
-    assert f.gnss_time_standard == 2 and f.fix_status == 3 and f.num_leap_seconds == 18
+    assert f.gnss_time_standard == 2 and f.fix_status == 3 and f.num_leap_seconds == 27  # DSDL: TAI - UTC - 10
     assert f.cov_pv[0, 0] == pytest.approx(9.0, rel=1e-3)
     mf = cr.mag2_frames(b, tid=1)
     assert [dec.feed(i, d) for i, d in mf][-1] == Status.OK and dec.last_dtid == DTID_MAG2

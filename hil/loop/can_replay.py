@@ -44,6 +44,7 @@ import numpy as np
 
 from drivers.can_link import CanLink
 from drivers.dronecan import DronecanDecoder, DronecanReceiver
+from drivers.dronecan_sensors import civil_from_days
 from drivers.types import SampleFlags, Status
 from flight.math import frames
 from flight.app.recorder import LOG_NAME, Kind, read_log
@@ -76,24 +77,10 @@ def utc_to_unix_us(utc: Epoch) -> int:
 def unix_us_to_utc(us: int) -> Epoch:
     """Inverse of :func:`utc_to_unix_us` (microsecond resolution)."""
     days, rest = divmod(int(us), 86_400_000_000)
-    y, mo, d = _civil_from_days(days)
+    y, mo, d = civil_from_days(days)
     h, rest = divmod(rest, 3_600_000_000)
     mi, rest = divmod(rest, 60_000_000)
     return Epoch.from_utc(y, mo, d, h, mi, rest / 1e6)
-
-
-def _civil_from_days(z: int) -> tuple[int, int, int]:
-    """Days since 1970-01-01 -> (y, m, d), proleptic Gregorian (H. Hinnant, "chrono-
-    Compatible Low-Level Date Algorithms", civil_from_days)."""
-    z += 719468
-    era = z // 146097
-    doe = z - era * 146097
-    yoe = (doe - doe // 1460 + doe // 36524 - doe // 146096) // 365
-    doy = doe - (365 * yoe + yoe // 4 - yoe // 100)
-    mp = (5 * doy + 2) // 153
-    d = doy - (153 * mp + 2) // 5 + 1
-    m = mp + 3 if mp < 10 else mp - 9
-    return yoe + era * 400 + (m <= 2), m, d
 
 
 # ---------------------------------------------------------------- encoding (dronecan)
@@ -114,7 +101,8 @@ def fix2_frames(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sigma_v_m_s: f
     Geodetic position (WGS-84, :func:`flight.math.frames.ecef_to_geodetic_scalar`),
     NED velocity (rotated at that point), MSL height = ellipsoidal (geoid
     separation 0, as the NMEA emulation), 3D fix, UTC time tag
-    (:func:`utc_to_unix_us`, 18 leap seconds), diagonal position/velocity
+    (:func:`utc_to_unix_us`; ``num_leap_seconds`` = TAI - UTC - 10 s, 27 since 2017,
+    as the DSDL defines it), diagonal position/velocity
     covariance, and the ECEF position/velocity block. ``(can id, data)`` per frame.
 
     Fix2's heights are int27 mm: they saturate at +/-67.1 km (:data:`H_MAX_M`), so in
@@ -136,7 +124,7 @@ def fix2_frames(utc: Epoch, r_ecef_m, v_ecef_m_s, sigma_m: float, sigma_v_m_s: f
         height_ellipsoid_mm=h_mm, height_msl_mm=h_mm,
         ned_velocity=[float(x) for x in v_ned], sats_used=sats, status=3, mode=0, sub_mode=0,
         covariance=[sp, sp, sp, sv, sv, sv], pdop=1.6, gnss_time_standard=2,
-        num_leap_seconds=utc.tai_minus_utc() - 19)
+        num_leap_seconds=utc.tai_minus_utc() - 10)  # DSDL: UTC = TAI - leap - 10 s
     m.gnss_timestamp.usec = utc_to_unix_us(utc)
     m.ecef_position_velocity = [gnss.ECEFPositionVelocity(
         velocity_xyz=[float(x) for x in v], position_xyz_mm=[round(x * 1e3) for x in r],
