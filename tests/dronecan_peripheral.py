@@ -47,6 +47,7 @@ class Peripheral:
         self.node_id: int | None = None
         self._tm = dronecan.transport.TransferManager()
         self.received: list = []
+        self.keep = True  # False: received transfers are not kept (memory measurements)
         self.errors: list[str] = []
         self._next_request = None
         self._followup_at = None
@@ -91,7 +92,8 @@ class Peripheral:
                     self.errors.append(f"{type(exc).__name__}: {exc}")
                     continue
                 out.append(t)
-                self.received.append(t)
+                if self.keep:
+                    self.received.append(t)
 
     # ------------------------------------------------------------ allocatee (rules A-E)
 

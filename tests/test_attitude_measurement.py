@@ -187,6 +187,24 @@ def test_gravity_validity_statuses(case, expected):
     assert np.all(q1 == 3.0) and np.all(q2 == 3.0) and np.all(p == 3.0)
 
 
+@pytest.mark.parametrize("lag_s,expected", [(0.03, MeasStatus.OK), (0.19, MeasStatus.OK),
+                                             (0.25, MeasStatus.GRAVITY_NO_DATA)])
+def test_gravity_window_newer_than_a_slow_magnetometer(lag_s, expected):
+    """A magnetometer slower than the IMU (20 Hz DroneCAN, AK09916 at 10..50 Hz) is older
+    than the newest accelerometer samples: within max_age_s (0.2 s) the window still gives
+    gravity, and the TRIAD attitude is the truth (identity) to the noise-free vectors."""
+    r = _geo(10.0, 20.0, 0.0)
+    model = DipoleModel()
+    b_body, f_body = _truth_vectors(quat.identity(), r, model)
+    bld = _gravity_builder(model)
+    t_mag = 10.0
+    _fill_accel(bld, f_body, t_end=t_mag + lag_s)
+    q1, q2, p = np.zeros(4), np.zeros(4), np.zeros((3, 3))
+    assert bld.build(b_body, r, JD_TT, JD_UT1, YEAR, t_mag, q1, q2, p) == expected
+    if expected == MeasStatus.OK:
+        assert abs(q1 @ quat.identity()) > 1 - 1e-9
+
+
 @pytest.mark.parametrize("what,expected", [
     ("mag_nan", MeasStatus.MAG_INVALID), ("mag_zero", MeasStatus.MAG_INVALID),
     ("pos_nan", MeasStatus.POSITION_INVALID), ("pos_centre", MeasStatus.POSITION_INVALID),

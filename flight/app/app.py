@@ -8,7 +8,8 @@ is the command line (:mod:`flight.__main__`); ``docs/app.md`` is the guide.
 Topology: ONE table, :meth:`App.rate_table` (divisors from ``[rates]``)::
 
     group       rate     tasks, in order
-    imu         100 Hz   guard_check (upset guard, frame start) -> imu_read -> propagate
+    imu         100 Hz   guard_check (upset guard, frame start) -> can_rx ([can] bus) ->
+                         imu_read -> propagate
     gps          20 Hz   gps_read (bytes -> NMEA -> fixes) -> gps_update
     attitude      5 Hz   attitude (mag + calibration + gravity/sun -> TRIAD -> update)
     telemetry    10 Hz   nav_snapshot -> telemetry
@@ -100,6 +101,7 @@ from flight.app.gps_tasks import GpsTasks
 from flight.app.attitude_task import AttitudeTask
 from flight.app.telemetry_tasks import TelemetryTasks
 from flight.app.commands import Commands
+from flight.app.can_tasks import CanTasks
 
 __all__ = ["App", "AppEvent", "AppStatus", "SensorDataLost", "load_config", "CHECKPOINT_SCHEMA_VERSION"]
 
@@ -130,7 +132,8 @@ class _SimWall:
         return self.base_ns + self.clock.now_ns()
 
 
-class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands, Boot):
+class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands, Boot,
+          CanTasks):
     """The flight application (see the module docstring).
 
     ``cfg``: validated vehicle config; ``source``: its file name (messages).
@@ -144,7 +147,7 @@ class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands
     def __init__(self, cfg: dict[str, Any], source: str = "<config>", *, clock=None,
                  simulated: bool = False, world=None, imu=None, gps_port=None,
                  wall_clock_ns: Callable[[], int] | None = None,
-                 notifier: Notifier | None = None, log=None) -> None:
+                 notifier: Notifier | None = None, log=None, can_link=None) -> None:
         self.cfg = cfg
         self.source = source
         self.log = log if log is not None else (lambda msg: print(msg, file=sys.stderr))
@@ -188,6 +191,7 @@ class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands
         self.state_dir = Path(self._run_dir or cfg["vehicle"]["state_dir"])
         self._build_devices(imu, gps_port)
         self._build_estimation()
+        self._build_can(can_link)  # [can]: DroneCAN GPS / magnetometer (flight.app.can_tasks)
         self._build_executive(notifier)
         self._build_telemetry()
         self._boot()
@@ -344,6 +348,7 @@ class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands
         # (the imu group runs every frame, and groups run in table order), the seal the last.
         return [
             ("imu", d["imu"], 0, [("guard_check", self.task_guard_check),
+                                  ("can_rx", self.task_can_rx),
                                   ("imu_read", self.task_imu_read),
                                   ("propagate", self.task_propagate)]),
             ("gps", d["gps"], 1 % d["gps"], [("gps_read", self.task_gps_read),
@@ -402,6 +407,8 @@ class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands
             close()
         if self.telemetry is not None:
             self.radio.close()
+        if self.can_node is not None:
+            self.can_node.close()
         if self._run_dir is not None:  # the per-run state folder (and its bench key)
             import shutil
 

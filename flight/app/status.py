@@ -52,6 +52,8 @@ class AppEvent:
     GYRO_SUSPECT = 113  # arg: SampleFlags of the sample (GYRO_STUCK also for one stuck axis)
     ECLIPSE_ENTRY = 114  # arg: 1 magnetometer-only attitude updates follow, 0 none
     ECLIPSE_EXIT = 115  # arg: length of the eclipse in s (as seen by the attitude task)
+    CAN_DOWN = 116  # arg: bus errors so far ([can] bus missing, error, bus-off: retried)
+    CAN_UP = 117  # arg: bus errors so far
 
 
 for _code, _text in (
@@ -70,7 +72,9 @@ for _code, _text in (
         (AppEvent.MAG_INVALID, "magnetometer sample invalid (arg: count)"),
         (AppEvent.GYRO_SUSPECT, "gyro saturated or stuck: attitude re-acquired (arg: flags)"),
         (AppEvent.ECLIPSE_ENTRY, "eclipse: no sun vector (arg: 1 magnetometer updates)"),
-        (AppEvent.ECLIPSE_EXIT, "eclipse ended: sun vector again (arg: length s)")):
+        (AppEvent.ECLIPSE_EXIT, "eclipse ended: sun vector again (arg: length s)"),
+        (AppEvent.CAN_DOWN, "CAN bus down: retrying (arg: bus errors)"),
+        (AppEvent.CAN_UP, "CAN bus up (arg: bus errors)")):
     register_text(_code, _text)
 
 
@@ -88,6 +92,7 @@ class AppStatus(IntFlag):
     REPAIR_FAILED = 1 << 19  # parameter repair impossible: reference copy upset too (latched)
     GYRO_SUSPECT = 1 << 20  # last gyro sample saturated or an axis stuck (filter re-acquiring)
     ECLIPSE = 1 << 21  # the attitude task sees the sun hidden (flight.nav.attitude_schedule)
+    CAN_DOWN = 1 << 22  # the [can] bus is down (missing, error, bus-off), being retried
 
 
 _ST_MAG_INVALID = int(AppStatus.MAG_INVALID)
@@ -96,6 +101,7 @@ _ST_UPSET = int(AppStatus.UPSET)
 _ST_REPAIR_FAILED = int(AppStatus.REPAIR_FAILED)
 _ST_GYRO_SUSPECT = int(AppStatus.GYRO_SUSPECT)
 _ST_ECLIPSE = int(AppStatus.ECLIPSE)
+_ST_CAN_DOWN = int(AppStatus.CAN_DOWN)
 _GYRO_BAD = int(SampleFlags.GYRO_SATURATED | SampleFlags.GYRO_STUCK)
 _GYRO_STUCK = int(SampleFlags.GYRO_STUCK)
 GYRO_AXIS_STUCK_SAMPLES = 10

@@ -20,7 +20,7 @@ from flight.link.telemetry_types import GPS_FIX_2D, GPS_FIX_3D, GPS_FIX_NONE, Na
 
 from flight.app.status import (
     _UPSET_HOLD_S, _SNAPSHOT_ERRORS, _ST_MAG_INVALID, _ST_GPS_STALE, _ST_UPSET,
-    _ST_REPAIR_FAILED, _ST_GYRO_SUSPECT, _ST_ECLIPSE, _FILTER_INVALID)
+    _ST_REPAIR_FAILED, _ST_GYRO_SUSPECT, _ST_ECLIPSE, _ST_CAN_DOWN, _FILTER_INVALID)
 
 
 class TelemetryTasks:
@@ -111,6 +111,8 @@ class TelemetryTasks:
             st |= _ST_GYRO_SUSPECT
         if self.att_schedule.in_eclipse:
             st |= _ST_ECLIPSE
+        if self.can_status_bit:
+            st |= _ST_CAN_DOWN
         s.app_status = self.app_status = st
         s.status_word = s.app_status
         fix = self.fix

@@ -23,6 +23,7 @@ table                      keys declared in
 ``[telemetry]``            :data:`flight.link.telemetry.SCHEMA`
 ``[downlink]``             here: link URL, key file, store directory
 ``[emulation]``            here: the bench scenario (used when ``devices = "emulated"``)
+``[can]``                  here: DroneCAN bus, halfsat's node id, which sensors are on it
 =========================  ===================================================
 
 ``flight`` never imports ``drivers``, so the chip and receiver tables are
@@ -44,13 +45,14 @@ from flight.nav import attitude_measurement, magcal, mekf_config
 from flight.config import (ConfigError, Field, in_range, merge, non_negative, one_of, positive,
                            validate)
 
-__all__ = ["schema", "load", "load_mapping", "rate_divisors", "RATE_GROUPS", "TASK_NAMES",
+__all__ = ["schema", "load", "load_mapping", "rate_divisors", "can_node_id", "RATE_GROUPS",
+           "TASK_NAMES", "CAN_INTERFACES",
            "MIN_FRAME_RATE_HZ", "MAX_FRAME_RATE_HZ", "MAX_PERIOD_S"]
 
 RATE_GROUPS = ("imu", "gps", "attitude", "telemetry", "health", "checkpoint")
 """Rate groups of the application (their tasks are in ``flight.app.app.App.rate_table``)."""
 
-TASK_NAMES = ("guard_check", "imu_read", "propagate", "gps_read", "gps_update", "attitude",
+TASK_NAMES = ("guard_check", "can_rx", "imu_read", "propagate", "gps_read", "gps_update", "attitude",
               "nav_snapshot", "telemetry", "health", "checkpoint", "guard_seal")
 """Every task of ``flight.app.app.App.rate_table`` (a test keeps the two equal): the names
 ``[health]`` may use."""
@@ -162,6 +164,70 @@ EMULATION = {
 }
 
 
+CAN_INTERFACES = ("socketcan", "slcan", "virtual")
+
+CAN = {
+    "enabled": Field(bool, False, doc="a DroneCAN bus (python-can, the 'can' extra); false: "
+                                      "python-can is never imported"),
+    "interface": Field(str, "socketcan", check=one_of(*CAN_INTERFACES),
+                       doc="python-can interface: socketcan (can0, vcan0), slcan (a serial "
+                           "adapter, channel = /dev/ttyACM0), virtual (in-process, tests)"),
+    "channel": Field(str, "can0"),
+    "bitrate": Field(int, 0, check=non_negative, unit="bit/s",
+                     doc="0: as the OS set it (socketcan: ip link); slcan needs it"),
+    "node_id": Field(int, 10, check=in_range(0, 125),
+                     doc="halfsat's node id: publishes NodeStatus and may allocate; 0: "
+                         "listen only (no NodeStatus, no allocator)"),
+    "allocator": Field(bool, True, doc="serve dynamic node ids (needs node_id > 0)"),
+    "gps": Field(bool, False, doc="the GPS fix comes from DroneCAN Fix2 / Fix, not [gps].port"),
+    "magnetometer": Field(bool, False,
+                          doc="the field comes from DroneCAN MagneticFieldStrength(2), not "
+                              "the IMU chip's magnetometer"),
+    "gps_node": Field(str, "dynamic",
+                      doc="the GPS's node id (\"1\"..\"125\"), or \"dynamic\": any node"),
+    "magnetometer_node": Field(str, "dynamic", doc="as gps_node, for the magnetometer"),
+    "status_hz": Field(float, 1.0, check=in_range(1.0, 500.0), unit="Hz",
+                       doc="NodeStatus rate (the spec: 1 s at most between two)"),
+    "max_frames_per_frame": Field(int, 64, check=in_range(1, 4096),
+                                  doc="CAN frames read per executive frame (bounded work; "
+                                      "the rest wait in the bus queue)"),
+    "retry_s": Field(float, 1.0, check=positive, unit="s",
+                     doc="reopen a failed or missing interface this often"),
+    "transfer_timeout_s": Field(float, 2.0, check=positive, unit="s",
+                                doc="a multi-frame transfer with a longer gap is dropped"),
+}
+"""The ``[can]`` table (README "DroneCAN"; drivers.dronecan_node)."""
+
+
+def can_node_id(cfg_can: Mapping[str, Any], key: str, source: str = "<config>") -> int:
+    """``[can].gps_node`` / ``magnetometer_node`` as an int: 1..125, or 0 = "dynamic"."""
+    v = cfg_can[key]
+    if v == "dynamic":
+        return 0
+    if not v.isdigit() or not 1 <= int(v) <= 125:
+        raise ConfigError(source, f"can.{key}", f"{v!r}: a node id \"1\"..\"125\" or "
+                          "\"dynamic\"")
+    return int(v)
+
+
+def _check_can(c: Mapping[str, Any], source: str) -> None:
+    if not c["enabled"]:
+        return
+    ids = {k: can_node_id(c, k, source) for k in ("gps_node", "magnetometer_node")}
+    if c["allocator"] and c["node_id"] == 0:
+        raise ConfigError(source, "can.allocator", "the allocator answers with halfsat's node "
+                          "id: set can.node_id (1..125) or allocator = false")
+    for k, nid in ids.items():
+        if nid and nid == c["node_id"]:
+            raise ConfigError(source, f"can.{k}", f"node id {nid} is halfsat's own can.node_id")
+    if not (c["gps"] or c["magnetometer"]):
+        raise ConfigError(source, "can.enabled", "no sensor on the bus: set can.gps and/or "
+                          "can.magnetometer = true (or enabled = false)")
+    if c["interface"] == "slcan" and not c["bitrate"]:
+        raise ConfigError(source, "can.bitrate", "slcan sets the bus bit rate itself: give it "
+                          "(e.g. 1000000)")
+
+
 def schema(imu_chip_schemas: Mapping[str, Mapping[str, Any]],
            gps_receiver_schema: Mapping[str, Any]) -> dict[str, Any]:
     """The full vehicle schema, with the driver-owned tables supplied by the caller."""
@@ -185,6 +251,7 @@ def schema(imu_chip_schemas: Mapping[str, Mapping[str, Any]],
         "telemetry": telemetry.SCHEMA["telemetry"],
         "downlink": DOWNLINK,
         "emulation": EMULATION,
+        "can": CAN,
     }
 
 
@@ -263,6 +330,7 @@ def _cross_checks(cfg: dict[str, Any], chips: Mapping[str, Any], source: str) ->
     _check_rate(cfg["guard"]["invariants_hz"], cfg["executive"]["frame_rate_hz"],
                 "guard.invariants_hz", source)
     _check_health(cfg["health"], source)
+    _check_can(cfg["can"], source)
     try:
         telemetry_link.parse_url(cfg["downlink"]["url"])
     except telemetry_link.LinkError as exc:

@@ -22,7 +22,8 @@ Pairs (TRIAD, :mod:`flight.nav.triad`)
   -|g|]``, so the reference direction is ``[0, 0, -1]`` in NED. Valid only when
   the last ``window_samples`` accelerometer samples (fed by
   :meth:`AttitudeMeasurement.push_accel`) span at most ``window_max_s``, the
-  newest is at most ``max_age_s`` old, each has ``| |f| - g_nominal | <=
+  newest is at most ``max_age_s`` from the measurement time (either side: a
+  magnetometer slower than the IMU is older than the newest samples), each has ``| |f| - g_nominal | <=
   g_tolerance`` and deviates from the window mean by at most
   ``steady_tolerance``. The window mean is the body vector; sigma =
   ``sigma_m_s2 / |f_mean|``, with ``sigma_m_s2`` the per-axis error of that
@@ -285,7 +286,10 @@ class AttitudeMeasurement:
             return MeasStatus.GRAVITY_NO_DATA
         newest = self._t[(self._head - 1) % n]
         oldest = self._t[self._head]
-        if not (0.0 <= t_s - newest <= self.max_age_s and 0.0 <= newest - oldest
+        # |t_s - newest|: a magnetometer slower than the IMU (a 20 Hz DroneCAN one, an
+        # AK09916 at 10..50 Hz) is older than the newest accelerometer samples, which
+        # still describe the same gravity (the window mean)
+        if not (abs(t_s - newest) <= self.max_age_s and 0.0 <= newest - oldest
                 <= self.window_max_s):
             return MeasStatus.GRAVITY_NO_DATA
         sx = sy = sz = 0.0
