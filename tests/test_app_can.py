@@ -309,3 +309,40 @@ def test_can_rx_allocates_nothing_per_frame(running):
     assert app.can_node.decoder.transfers_ok - n0 > 5000  # every transfer decoded
     assert app.counters["can_fixes"] > 2500 and app.can_node.status_sent - s0 > 40
     assert net <= 64, net
+
+
+def test_recorded_can_run_replays_to_the_live_estimates(tmp_path):
+    """REQ-CAN-RECORD: an App with [can] records every received CAN frame (CAN_RX), and
+    the replay through the same [can] path gives the live estimates exactly (nothing
+    recorded is lost: the replayed App sees the same fixes and field readings)."""
+    from flight.app.emulation import BenchWorld
+    from flight.app.recorder import run_recorded, recording_app
+    from flight.env.wmm import MagneticModel
+    from hil.loop.replay import replay_log
+
+    ch = f"halfsat-rec-{uuid.uuid4().hex}"
+    text = EMULATED.read_text().replace('state_dir = ""', f'state_dir = "{tmp_path / "sd"}"')
+    text += (f'\n[can]\nenabled = true\ninterface = "virtual"\nchannel = "{ch}"\n'
+             'gps = true\nmagnetometer = true\n')
+    cfg_path = tmp_path / "vehicle-can.toml"
+    cfg_path.write_text(text)
+    cfg = config_from_mapping(tomllib.loads(text), str(cfg_path))
+    world = BenchWorld(cfg["emulation"], cfg["imu"], cfg["gps"]["rate_hz"],
+                       cfg["gps"]["latency_s"], MagneticModel.load())
+    periph = Peripheral(ch, UID, seed=11)
+    bench = CanBench(world, periph, cfg["emulation"]["start_utc"], 0.2, 0.05)
+    app, log = recording_app(str(cfg_path), tmp_path / "rec", simulated=True, world=bench)
+    try:
+        run_recorded(app, log, 12.0)
+    finally:
+        log.close()
+        periph.close()
+    live = app.counters
+    assert live["can_fixes"] >= 40 and live["pos_updates"] >= 30 and live["gps_bytes"] == 0
+    r_live = app.mekf.position_eci_m.copy()
+    rep = replay_log(tmp_path / "rec")
+    c = rep.app.counters
+    for k in ("can_fixes", "fixes", "pos_updates", "vel_updates", "quat_updates"):
+        assert c[k] == live[k], k
+    assert rep.app.can_node.decoder.transfers_ok == app.can_node.decoder.transfers_ok
+    assert np.array_equal(rep.app.mekf.position_eci_m, r_live)

@@ -572,7 +572,8 @@ def run_recorded(app, log: SensorLog, duration_s: float | None, handle_signals: 
 
 def recording_app(config_path: str, out_dir: str | Path, *, simulated: bool = False,
                   fsync: bool = False, app_cls=None, world=None):
-    """The App of ``config_path`` with its I2C and GPS streams recorded to ``out_dir``.
+    """The App of ``config_path`` with its I2C, GPS and ``[can]`` streams recorded to
+    ``out_dir``.
 
     Application wiring (imports the drivers like :mod:`flight.app.app`). Returns
     ``(app, log)``.
@@ -593,6 +594,13 @@ def recording_app(config_path: str, out_dir: str | Path, *, simulated: bool = Fa
     app_cls = app_cls or App
     icfg, chip = cfg["imu"], cfg["imu"]["chip"]
     src = str(config_path)
+    can_link = None
+    if cfg["can"]["enabled"]:  # every received CAN frame into the log (CAN_RX), for replay
+        from drivers.can_link import CanLink
+
+        c = cfg["can"]
+        can_link = RecordingCanLink(CanLink(c["interface"], c["channel"], c["bitrate"]), log,
+                                    clock_ns=clock.now_ns)
     if cfg["vehicle"]["devices"] == "emulated":
         if world is None:
             from flight.app.emulation import BenchWorld
@@ -602,7 +610,7 @@ def recording_app(config_path: str, out_dir: str | Path, *, simulated: bool = Fa
                                cfg["gps"]["latency_s"], MagneticModel.load())
         world.bus.bus.on_transaction(log.i2c_callback())
         world.gps_port = RecordingPort(world.gps_port, log)
-        app = app_cls(cfg, src, clock=clock, world=world)
+        app = app_cls(cfg, src, clock=clock, world=world, can_link=can_link)
         return app, log
     from drivers.i2c import Smbus2Bus
     from drivers.serial_link import SerialLink
@@ -614,7 +622,7 @@ def recording_app(config_path: str, out_dir: str | Path, *, simulated: bool = Fa
     bus = RetryingBus(RecordingI2cBus(raw, log), RetryPolicy(icfg["retries"]))
     imu = Imu(bus, chip, icfg[chip], source=f"{src}:imu.{chip}", clock=lambda: clock.now_ns() * 1e-9)
     port = RecordingPort(SerialLink(cfg["gps"]["port"], cfg["gps"]["baud"]), log)
-    return app_cls(cfg, src, clock=clock, imu=imu, gps_port=port), log
+    return app_cls(cfg, src, clock=clock, imu=imu, gps_port=port, can_link=can_link), log
 
 
 def ConfigError_(source, exc, n):  # noqa: N802 - builds the App's error for a missing bus

@@ -520,6 +520,26 @@ def _log_path(p) -> Path:
     return p / LOG_NAME if p.is_dir() else p
 
 
+class _PumpedCanLink:
+    """The App's CAN link in a replay: each receive first sends the recorded frames due
+    by now (:class:`hil.loop.can_replay.CanPlayer`) onto the virtual bus it reads."""
+
+    def __init__(self, link, player, clock_s) -> None:
+        self.link = link
+        self.player = player
+        self.clock_s = clock_s
+
+    def recv(self, timeout_s: float = 0.0):
+        self.player.pump(self.clock_s())
+        return self.link.recv(timeout_s)
+
+    def close(self) -> None:
+        pass  # closed with the replay's links
+
+    def __getattr__(self, name):
+        return getattr(self.link, name)
+
+
 @_temporary_state_dir
 def replay_log(path, *, config: str | Path | None = None, speed: float | None = None,
                duration_s: float | None = None, state_dir=None, log=None) -> RunOutput:
@@ -563,6 +583,7 @@ def replay_log(path, *, config: str | Path | None = None, speed: float | None = 
               clock=lambda: clock.now_ns() * 1e-9)
     port = ReplayPort(recs, clock.now_ns)
     links = []
+    can_link = None
     if any(r.kind == Kind.CAN_RX for r in recs):
         # CAN GNSS/magnetometer (hil.loop.can_replay): the recorded frames go back onto a
         # virtual bus as the clock reaches them, into the DroneCAN decoder and adapters
@@ -575,13 +596,16 @@ def replay_log(path, *, config: str | Path | None = None, speed: float | None = 
             if link.open() != Status.OK:
                 raise OSError(link.last_error)
         player = CanPlayer(sensor_log_can_messages(recs), links[0])
-        sensors = CanSensors(links[1], lambda: clock.now_ns() * 1e-9, feed=player.pump)
-        imu, port = sensors.wrap_imu(imu), sensors.gps_port
+        if cfg["can"]["enabled"]:  # the App's own [can] path reads the replayed bus
+            can_link = _PumpedCanLink(links[1], player, lambda: clock.now_ns() * 1e-9)
+        else:  # a hil run_can_scenario log: the hil adapters
+            sensors = CanSensors(links[1], lambda: clock.now_ns() * 1e-9, feed=player.pump)
+            imu, port = sensors.wrap_imu(imu), sensors.gps_port
     # the orbit corrections of hil.loop.emulation.HilApp only for logs recorded in orbit by hil
     from flight.app.app import App
 
     app_cls = _hil_app_class() if str(meta.get("app", "")).startswith("hil-orbit") else App
-    app = app_cls(cfg, source, clock=clock, imu=imu, gps_port=port,
+    app = app_cls(cfg, source, clock=clock, imu=imu, gps_port=port, can_link=can_link,
                   log=log if log is not None else (lambda m: None))
     analog = ReplayAnalog(recs, SUN_CHANNEL)
     if analog.t_ns:
