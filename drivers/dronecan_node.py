@@ -260,8 +260,14 @@ class DronecanNode(DronecanReceiver):
                 self.changes = 1  # down at start is a change the App reports
         return st
 
-    def close(self) -> None:
+    def close(self, health: int = HEALTH_OK) -> None:
+        """Say MODE_OFFLINE (the spec's shutdown notice: others need not wait the 3 s
+        offline timeout), then close the link."""
+        if self.node_id and self.up:
+            self._next_status = -math.inf
+            self.publish_status(health, MODE_OFFLINE)
         self.link.close()
+        self._set_up(False)
 
     # ------------------------------------------------------------ receive
 

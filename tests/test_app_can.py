@@ -346,3 +346,84 @@ def test_recorded_can_run_replays_to_the_live_estimates(tmp_path):
         assert c[k] == live[k], k
     assert rep.app.can_node.decoder.transfers_ok == app.can_node.decoder.transfers_ok
     assert np.array_equal(rep.app.mekf.position_eci_m, r_live)
+
+
+class FlakyLink:
+    """A CanLink that fails on demand: receive errors (as a bus-off socketcan gives) and
+    refused opens while ``broken``."""
+
+    def __init__(self, link):
+        self.link = link
+        self.broken = False
+
+    def open(self):
+        from drivers.types import Status
+
+        if self.broken:
+            self.link.last_error = "virtual: bus-off (test)"
+            return Status.BUS_ERROR
+        return self.link.open()
+
+    def recv(self, timeout_s=0.0):
+        from drivers.types import Status
+
+        if self.broken:
+            self.link.last_error = "virtual: bus-off (test)"
+            return Status.BUS_ERROR, None
+        return self.link.recv(timeout_s)
+
+    def __getattr__(self, name):
+        return getattr(self.link, name)
+
+
+def test_bus_off_in_flight_is_an_alarm_then_recovers_and_the_gps_goes_stale(tmp_path):
+    """REQ-CAN-DOWN: the bus fails while flying: CAN_DOWN event and status bit, the App
+    keeps estimating, the GPS goes stale through the usual rule (gps.stale_after_s); the
+    bus comes back: CAN_UP, fixes again, GPS_FRESH; at shutdown halfsat's last NodeStatus
+    says OFFLINE (dronecan's decode)."""
+    from drivers.can_link import CanLink
+    from flight.app.emulation import BenchWorld
+    from flight.env.wmm import MagneticModel
+
+    cfg = config_from_mapping(raw_config(tmp_path, retry_s=0.5), "<test>")
+    world = BenchWorld(cfg["emulation"], cfg["imu"], cfg["gps"]["rate_hz"],
+                       cfg["gps"]["latency_s"], MagneticModel.load())
+    periph = Peripheral(cfg["can"]["channel"], UID, seed=11)
+    bench = CanBench(world, periph, cfg["emulation"]["start_utc"], 0.2, 0.05)
+    link = FlakyLink(CanLink("virtual", cfg["can"]["channel"]))
+    app = App(cfg, "<test>", simulated=True, world=bench, log=lambda m: None, can_link=link)
+    try:
+        app.exe.start(app.clock.now_ns())
+        assert step_until(app, lambda: app.initialized and app.counters["pos_updates"] > 10,
+                          4000)
+        app.events.drain()
+        link.broken = True
+        stale_after = app.cfg["gps"]["stale_after_s"]
+        assert step_until(app, lambda: app.gps_stale, round((stale_after + 1.0) * 100))
+        codes = [e[2] for e in app.events.drain()]
+        assert AppEvent.CAN_DOWN in codes and AppEvent.GPS_STALE in codes
+        app.task_nav_snapshot()
+        assert app.snapshot.app_status & int(AppStatus.CAN_DOWN)
+        assert app.counters["imu_ok"] > 0 and app.filter_healthy()
+        n_fix = app.counters["can_fixes"]
+        link.broken = False
+        assert step_until(app, lambda: not app.gps_stale, 300)
+        codes = [e[2] for e in app.events.drain()]
+        assert AppEvent.CAN_UP in codes and AppEvent.GPS_FRESH in codes
+        assert app.counters["can_fixes"] > n_fix and app.can_node.reopens >= 3
+        app.task_nav_snapshot()
+        assert not app.snapshot.app_status & int(AppStatus.CAN_DOWN)
+    finally:
+        app.shutdown()
+    periph.step(app.now_s())
+    last = [t for t in periph.of_type(NODE_STATUS) if t.source_node_id == 10][-1]
+    assert last.payload.mode == NODE_STATUS().MODE_OFFLINE
+    periph.close()
+
+
+def test_shipped_can_example_config_validates():
+    from flight.app.app import load_config
+
+    c = load_config(ROOT / "deploy" / "vehicle-pi-can.toml")
+    assert c["can"]["enabled"] and c["can"]["gps"] and c["can"]["magnetometer"]
+    assert c["can"]["interface"] == "socketcan" and c["can"]["node_id"] == 10

@@ -408,7 +408,7 @@ class App(ImuTasks, GuardTasks, GpsTasks, AttitudeTask, TelemetryTasks, Commands
         if self.telemetry is not None:
             self.radio.close()
         if self.can_node is not None:
-            self.can_node.close()
+            self.can_node.close(*self._can_health()[:1])  # NodeStatus OFFLINE, then close
         if self._run_dir is not None:  # the per-run state folder (and its bench key)
             import shutil
 
