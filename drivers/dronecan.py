@@ -48,9 +48,12 @@ Units out (SI): latitude / longitude rad (from deg * 1e8), heights m
 Fix2's optional ECEF block position m (from mm) and velocity m/s;
 covariances m^2, (m/s)^2, m^2/s; magnetic field nT (from gauss, 1 G =
 1e5 nT; the message gives the sensor's body frame), covariance nT^2.
-Covariance arrays follow the UAVCAN convention: length 0 = unknown (NaN
-matrix), 1 = scalar variance on the diagonal, N = diagonal, N^2 = full
-row-major matrix; any other length is kept raw with the matrix NaN.
+Covariance arrays follow the UAVCAN matrix convention (specification,
+"Application level conventions", "Matrix representation"): length 0 =
+unknown (NaN matrix), 1 = scalar variance on the diagonal, N = diagonal,
+N(N+1)/2 = symmetric, upper-right triangle row-major (21 for Fix2's 6x6, 6
+for the magnetometer's 3x3), N^2 = full row-major matrix; any other length
+is kept raw with the matrix NaN.
 Timestamps: ``timestamp_us`` (network-synchronised, 0 = unknown) and
 ``gnss_timestamp_us`` in the time scale named by ``gnss_time_standard``
 (0 none, 1 TAI, 2 UTC, 3 GPS), microseconds since 1970-01-01.
@@ -211,7 +214,14 @@ class _Reader:
 
 
 def _fill_cov(raw: list[float], n_raw: int, dim: int, scale: float, out: np.ndarray) -> None:
-    """UAVCAN covariance array (length 0, 1, dim or dim^2) -> full matrix ``out``."""
+    """UAVCAN packed square matrix -> full ``dim`` x ``dim`` matrix ``out`` (times ``scale``).
+
+    DroneCAN specification, "Application level conventions", "Matrix representation":
+    1 element = scalar matrix, ``dim`` = diagonal, ``dim (dim + 1) / 2`` = symmetric
+    matrix given by its upper-right triangle in row-major order, ``dim^2`` = full matrix
+    in row-major order. Any other length (0 included: the spec's zero matrix is no usable
+    covariance, and receivers send it for "unknown") gives a NaN matrix.
+    """
     if n_raw == 1:
         out.fill(0.0)
         for i in range(dim):
@@ -220,6 +230,14 @@ def _fill_cov(raw: list[float], n_raw: int, dim: int, scale: float, out: np.ndar
         out.fill(0.0)
         for i in range(dim):
             out[i, i] = raw[i] * scale
+    elif n_raw == dim * (dim + 1) // 2:
+        k = 0
+        for i in range(dim):
+            for j in range(i, dim):
+                v = raw[k] * scale
+                out[i, j] = v
+                out[j, i] = v
+                k += 1
     elif n_raw == dim * dim:
         for i in range(dim):
             for j in range(dim):
@@ -622,13 +640,24 @@ class DronecanDecoder:
 
 
 class DronecanReceiver:
-    """A :class:`CanLink` feeding a :class:`DronecanDecoder` (cyclic use)."""
+    """A :class:`CanLink` feeding a :class:`DronecanDecoder` (cyclic use).
+
+    ``fix_updates`` / ``mag_updates`` count the decoded fixes and field readings;
+    ``fix_t_s`` / ``mag_t_s`` are the clock times of the frames that completed the
+    latest of each. Subclasses see every data frame first in :meth:`_frame`.
+    """
 
     def __init__(self, link: CanLink, decoder: DronecanDecoder | None = None) -> None:
         self.link = link
         self.decoder = decoder or DronecanDecoder()
         self.fix_updates = 0
         self.mag_updates = 0
+        self.fix_t_s = math.nan
+        self.mag_t_s = math.nan
+
+    def _frame(self, msg: Any) -> Status:
+        """One received data frame into the decoder (its status)."""
+        return self.decoder.feed_message(msg)
 
     def poll(self, max_frames: int = 64) -> Status:
         """Drain up to ``max_frames`` frames; OK if a fix or a field reading completed.
@@ -645,10 +674,12 @@ class DronecanReceiver:
                 if msg is None:
                     return st
                 continue  # error frame: counted by the link
-            if dec.feed_message(msg) == Status.OK:
+            if self._frame(msg) == Status.OK:
                 got = True
                 if dec.last_dtid in (DTID_FIX, DTID_FIX2):
                     self.fix_updates += 1
+                    self.fix_t_s = dec.fix.t_s
                 else:
                     self.mag_updates += 1
+                    self.mag_t_s = dec.mag.t_s
         return Status.OK if got else Status.NOT_READY
