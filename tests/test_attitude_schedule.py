@@ -309,8 +309,18 @@ def test_gyro_bias_random_walk_needs_b_g_and_is_not_in_the_budget():
                                                              1e-5}}))
 
 
-def test_magnetometer_update_path_allocates_nothing():
-    """The eclipse update of the App's attitude task: builder, schedule, vector update."""
+_CONSIDER_FILTER = {"filter": {"blocks": ["b_g", "phi_mag", "phi_css", "db_field"],
+                               "consider": ["phi_mag", "phi_css", "db_field"],
+                               "attitude_source": "vectors"},
+                    "initial_sigma": {"mag_misalignment_rad": 0.01, "sun_misalignment_rad": 0.02,
+                                      "field_model_ned_nt": [137.0, 89.0, 141.0]}}
+
+
+@pytest.mark.parametrize("layout", ["default", "direction_consider"])
+def test_magnetometer_update_path_allocates_nothing(layout):
+    """The eclipse update of the App's attitude task: builder, schedule, vector update (with
+    the direction consider blocks: the field-model map too; the decay with time moving:
+    tests/test_direction_consider.py)."""
     from flight.math import frames
     from flight.nav.attitude_measurement import AttitudeMeasurement
     from flight.env.sun import CoarseSunSensor, sun_position_gcrf_m
@@ -326,7 +336,8 @@ def test_magnetometer_update_path_allocates_nothing():
     r_gcrf = -r_sun / np.linalg.norm(r_sun) * 6.778e6
     m = frames.ecef_to_gcrf_matrix(jd_tt, jd_ut1)
     r_ecef = m.T @ r_gcrf
-    f = Mekf(config_from_mapping({"epoch": {"utc": "2025-06-01T00:00:00Z"}}))
+    extra = _CONSIDER_FILTER if layout == "direction_consider" else {}
+    f = Mekf(config_from_mapping({"epoch": {"utc": "2025-06-01T00:00:00Z"}, **extra}))
     f.initialize(0.0, r_gcrf, [0.0, 7668.0, 0.0], [0.0, 0.0, 0.0, 1.0])
     b_ref = m @ model.field_ecef_batch(r_ecef[None, :], year)[0]
     b_body = b_ref.copy()  # the body is aligned with GCRF
@@ -347,6 +358,8 @@ def test_magnetometer_update_path_allocates_nothing():
     assert net <= 64, net
     assert peak < 4096, peak
     assert sched.vector_updates > 1000 and sched.vector_rejected == 0
+    if layout == "direction_consider":  # the map reached the filter's Jacobian
+        assert np.abs(f.linearization()[0][:, f.index["db_field"]]).max() > 0.0
 
 
 # ------------------------------------------------------------------ the flight application

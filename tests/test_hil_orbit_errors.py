@@ -328,9 +328,12 @@ def test_orbit_scenario_is_three_orbits_with_eclipses_and_every_source_on():
 
 
 def test_consider_sigma_follows_the_sources_and_the_orbit_field():
-    """The orbit scenario's consider b_q: its field magnitude is the harmonic RMS of the
-    WMM2025 field along the scenario's first orbit, and the sigma is the formula's over the
-    scenario's sources (so a changed source changes it, and no source leaves none)."""
+    """The orbit scenario's consider blocks: the field magnitude is the harmonic RMS of the
+    WMM2025 field along the scenario's first orbit; phi_mag and phi_css take the formula's
+    sigmas over the scenario's sources without the field-model term, which db_field carries
+    with the truth's own Gauss-Markov sigmas and correlation time (the white field-model noise
+    then the auroral field's sigma); a changed source changes them, no source leaves none. With
+    the common block b_q instead, b_q_rad is the formula's attitude sigma."""
     from hil.world.sim import context
 
     raw = copy.deepcopy(ORBIT_RAW)
@@ -344,14 +347,41 @@ def test_consider_sigma_follows_the_sources_and_the_orbit_field():
     b = MagneticModel.load().field_ecef_batch(r_ecef, tr.year0)
     harmonic = 1.0 / math.sqrt(np.mean(1.0 / np.sum(b * b, axis=1)))
     assert abs(harmonic / scn["errors"]["consider"]["field_nt"] - 1.0) < 0.01
-    want = es.direction_bias_sigmas_rad(scn["errors"], harmonic)["attitude"]
-    assert abs(scn["mekf"]["initial_sigma"]["b_q_rad"] / want - 1.0) < 0.01
+    init = scn["mekf"]["initial_sigma"]
+    want = es.direction_bias_sigmas_rad(scn["errors"], harmonic, field_model=False)
+    assert abs(init["mag_misalignment_rad"] / want["magnetometer"] - 1.0) < 0.01
+    assert abs(init["sun_misalignment_rad"] / want["sun_sensor"] - 1.0) < 1e-12
+    fm = scn["errors"]["field_model"]
+    assert init["field_model_ned_nt"] == [137.0, 89.0, 141.0] == fm["sigma_ned_nt"]
+    assert scn["mekf"]["filter"]["field_model_tau_s"] == fm["correlation_time_s"] == 300.0
+    assert scn["pipeline"]["mag_model_sigma_nt"] == es.STORM_LEVELS["quiet"]["auroral_sigma_nt"]
+    # the field-model term is the difference between the two formulas
+    full = es.direction_bias_sigmas_rad(scn["errors"], harmonic)["magnetometer"]
+    assert abs(full ** 2 - want["magnetometer"] ** 2
+               - np.mean(np.square(fm["sigma_ned_nt"])) / harmonic ** 2) < 1e-12
     off = copy.deepcopy(raw)
     for name in SOURCES:
         off["errors"][name]["enabled"] = False
-    assert scenario_from_mapping(off, "off")["mekf"]["initial_sigma"]["b_q_rad"] == 0.0
-    raw["errors"]["sun_sensor"]["misalignment_sigma_rad"] *= 2.0
-    assert scenario_from_mapping(raw, "2x")["mekf"]["initial_sigma"]["b_q_rad"] > 1.3 * want
+    o = scenario_from_mapping(off, "off")
+    assert o["mekf"]["initial_sigma"]["mag_misalignment_rad"] == 0.0
+    assert o["mekf"]["initial_sigma"]["sun_misalignment_rad"] == 0.0
+    assert o["mekf"]["initial_sigma"]["field_model_ned_nt"] == [0.0, 0.0, 0.0]
+    assert o["pipeline"]["mag_model_sigma_nt"] == 0.0
+    two = copy.deepcopy(raw)
+    two["errors"]["sun_sensor"]["misalignment_sigma_rad"] *= 2.0
+    two["errors"]["field_model"]["scale"] = 2.0
+    t = scenario_from_mapping(two, "2x")["mekf"]["initial_sigma"]
+    assert t["sun_misalignment_rad"] == 2.0 * want["sun_sensor"]
+    assert t["field_model_ned_nt"] == [274.0, 178.0, 282.0]
+    assert t["mag_misalignment_rad"] == init["mag_misalignment_rad"]
+    # the common block b_q, as before the per-sensor blocks
+    common = copy.deepcopy(raw)
+    f = common["mekf"]["filter"]
+    f["blocks"] = ["b_q"] + [x for x in f["blocks"] if x not in ("phi_mag", "phi_css", "db_field")]
+    f["consider"] = ["b_q"]
+    c = scenario_from_mapping(common, "common")
+    want_q = es.direction_bias_sigmas_rad(c["errors"], harmonic)["attitude"]
+    assert abs(c["mekf"]["initial_sigma"]["b_q_rad"] / want_q - 1.0) < 0.01
 
 
 def test_magnetometer_direction_bias_sigma_against_the_emulated_sensor():
@@ -378,7 +408,8 @@ def test_magnetometer_direction_bias_sigma_against_the_emulated_sensor():
 def test_consider_follows_needs_a_consider_b_q():
     raw = copy.deepcopy(ORBIT_RAW)
     raw["mekf"]["filter"]["consider"] = []
-    raw["mekf"]["filter"]["blocks"].remove("b_q")
+    for b in ("phi_mag", "phi_css", "db_field"):
+        raw["mekf"]["filter"]["blocks"].remove(b)
     with pytest.raises(ConfigError) as ei:
         scenario_from_mapping(raw, "my-orbit.toml")
     assert "errors.consider.filter_follows" in str(ei.value) and "my-orbit.toml" in str(ei.value)

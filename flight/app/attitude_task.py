@@ -80,7 +80,9 @@ class AttitudeTask:
         if not self.initialized:
             self._cold_initialize(t_f)
             return
-        if mk.update_quaternion(t_f, self._q_gcrf, "inertial", cov_rad2=self._p_att):
+        am = self.att_meas  # the TRIAD's sensitivity to each sensor's error (consider blocks)
+        if mk.update_quaternion(t_f, self._q_gcrf, "inertial", cov_rad2=self._p_att,
+                                sens=am.sensitivity if am.sensitivity_valid else None):
             self.counters["quat_updates"] += 1
         else:
             self.counters["quat_rejected"] += 1

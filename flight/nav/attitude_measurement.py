@@ -46,6 +46,25 @@ Pairs (TRIAD, :mod:`flight.nav.triad`)
   quadrature, ``albedo_sigma (R_E/r)^2 cos zeta |e - (e.s)s|`` (rad): a
   direction error along the nadir's component across the sun line.
 
+Sensitivity to the sensors' constant errors
+-------------------------------------------
+For the filter's consider blocks (:data:`flight.nav.mekf_config.CONSIDER_BLOCK_NAMES`)
+:attr:`AttitudeMeasurement.sensitivity` (3x9) holds, after an ``OK`` build with the
+optimised TRIAD, the linear change of the measured attitude ``theta`` (the rotation of
+``q_meas = exp(theta) (x) q_true``, body, rad) with each error: the optimised TRIAD is the
+two-vector Wahba optimum, whose first-order error is
+``theta = P sum_i sigma_i^-2 b_i x db_i`` (Shuster and Oh 1981, sec. IV, the QUEST error;
+Markley and Crassidis, *Fundamentals of Spacecraft Attitude Determination and Control*,
+2014, sec. 5.5), ``P`` the TRIAD covariance. A sensor misalignment ``phi_i`` (the measured
+direction ``A(q(phi_i)) b_i``, so ``db_i = b_i x phi_i``) gives
+``M_i = P sigma_i^-2 (I - b_i b_i^T)``, columns 0-2 (magnetometer) and 3-5 (sun sensor),
+``M_mag + M_css = I`` (a common rotation rotates the attitude by itself). A field-model
+error ``dB`` (true minus model, nT, NED) makes the model direction the true one less
+``dr = (I - r r^T) dB / |B|``; in the Wahba cost that is the body direction moved by
+``A dr``, so columns 6-8 are ``-P sigma_mag^-2 [b_mag x] A_ned->body / |B|``.
+``tests/test_attitude_sensitivity.py`` checks all three against finite differences of
+:class:`flight.nav.triad.TriadSolver`.
+
 Optimised TRIAD (default) treats both pairs symmetrically (it is the
 two-vector Wahba optimum); with ``method = "classic"``, ``anchor`` picks the
 pair that is matched exactly.
@@ -234,6 +253,14 @@ class AttitudeMeasurement:
         self.sigma_mag_rad = 0.0
         self.sigma_second_rad = 0.0
         self._field_valid = False
+        # the measured attitude's sensitivity to the sensors' constant errors (module
+        # docstring), valid after an OK build with the optimised TRIAD
+        self.sensitivity = np.zeros((3, 9))
+        self.sensitivity_valid = False
+        self._optimized = bool(optimized)
+        self._w33 = np.zeros((3, 3))
+        self._a_nb = np.zeros((3, 3))
+        self._t33 = np.zeros((3, 3))
 
     @classmethod
     def from_config(cls, section: dict, model=None, earth=None, source: str = "<config>"
@@ -457,6 +484,9 @@ class AttitudeMeasurement:
                 return MeasStatus.SUN_SENSOR
         q_ned_out[:] = qa
         p_out[:] = pa
+        self.sensitivity_valid = False
+        if self._optimized:
+            self._sensitivity(b_body_nt, math.sqrt(bn2), s_mag, b_model, qa, pa)
         # A_gcrf->body = A_ned->body (M N)^T, with M N: NED -> GCRF; q(C^T) = q(C)*.
         np.matmul(self.earth.ecef_to_gcrf, self._ned2ecef, out=self._ned2gcrf)
         qf = self._q_frame
@@ -466,6 +496,50 @@ class AttitudeMeasurement:
         quat.normalize(q_gcrf_out, out=q_gcrf_out)
         return MeasStatus.OK
 
+
+    def _sensitivity(self, b_body_nt, b_norm: float, s_mag: float, b_model: float, qa, pa
+                     ) -> None:
+        """:attr:`sensitivity` of the last TRIAD (module docstring), in place."""
+        out, w = self.sensitivity, self._w33
+        mx, my, mz = (float(b_body_nt[0]) / b_norm, float(b_body_nt[1]) / b_norm,
+                      float(b_body_nt[2]) / b_norm)
+        v = self._v_body
+        sx, sy, sz = float(v[0]), float(v[1]), float(v[2])
+        sn = math.sqrt(sx * sx + sy * sy + sz * sz)
+        sx, sy, sz = sx / sn, sy / sn, sz / sn
+        for col, (x, y, z), sig in ((0, (mx, my, mz), s_mag),
+                                    (3, (sx, sy, sz), self.sigma_second_rad)):
+            k = 1.0 / (sig * sig)
+            w[0, 0], w[0, 1], w[0, 2] = k * (1.0 - x * x), -k * x * y, -k * x * z
+            w[1, 0], w[1, 1], w[1, 2] = -k * x * y, k * (1.0 - y * y), -k * y * z
+            w[2, 0], w[2, 1], w[2, 2] = -k * x * z, -k * y * z, k * (1.0 - z * z)
+            np.matmul(pa, w, out=self._a_nb)
+            out[:, col:col + 3] = self._a_nb
+        # -P sigma_m^-2 [m x] A_ned->body / |B|
+        quat.to_dcm(qa, out=self._a_nb)
+        k = -1.0 / (s_mag * s_mag * b_model)
+        w[0, 0], w[0, 1], w[0, 2] = 0.0, -k * mz, k * my
+        w[1, 0], w[1, 1], w[1, 2] = k * mz, 0.0, -k * mx
+        w[2, 0], w[2, 1], w[2, 2] = -k * my, k * mx, 0.0
+        np.matmul(w, self._a_nb, out=self._t33)
+        np.matmul(pa, self._t33, out=w)
+        out[:, 6:9] = w
+        self.sensitivity_valid = True
+
+    def field_error_map_gcrf(self, out: np.ndarray) -> bool:
+        """``C_ned->gcrf / |B_model|`` (3x3, per nT) of the last :meth:`build` into ``out``:
+        the change of the GCRF reference direction per nT of field-model error (NED) across
+        it (:meth:`flight.nav.mekf.Mekf.update_vector`, ``ref_error_eci``). Valid as
+        :meth:`field_direction_gcrf`; False (nothing written) otherwise."""
+        if not self._field_valid:
+            return False
+        bm = self._b_ned
+        b = math.sqrt(float(bm[0]) ** 2 + float(bm[1]) ** 2 + float(bm[2]) ** 2)
+        if not b > 0.0:
+            return False
+        np.matmul(self.earth.ecef_to_gcrf, self._ned2ecef, out=out)
+        np.multiply(out, 1.0 / b, out=out)
+        return True
 
     def field_direction_gcrf(self, b_gcrf_out: np.ndarray) -> float:
         """The model field of the last :meth:`build` in GCRF (nT) and its direction sigma.

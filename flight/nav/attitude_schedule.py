@@ -86,6 +86,7 @@ class AttitudeSchedule:
         self.vector_rejected = 0
         self.entry_t_s = math.nan
         self.b_ref_gcrf_nt = np.zeros(3)  # the field model at the measurement (GCRF, nT)
+        self.ref_error_gcrf = np.zeros((3, 3))  # its direction's change per nT of model error
 
     @classmethod
     def from_config(cls, mekf_cfg: dict) -> AttitudeSchedule:
@@ -122,13 +123,17 @@ class AttitudeSchedule:
 
         ``builder.build`` evaluated the field model and the Earth orientation
         before it looked at the Sun, so its model field (ECEF) is that of this
-        sample's position and time; rotated to GCRF it is the reference.
+        sample's position and time; rotated to GCRF it is the reference. Its change per nT
+        of field-model error (:meth:`AttitudeMeasurement.field_error_map_gcrf`) goes with it,
+        for a filter that carries the error (the ``db_field`` consider block).
         """
         sigma = builder.field_direction_gcrf(self.b_ref_gcrf_nt)
         if not sigma > 0.0:
             self.vector_rejected += 1
             return False
-        ok = mekf.update_vector(t_s, b_body_nt, self.b_ref_gcrf_nt, sigma)
+        ref_err = (self.ref_error_gcrf if builder.field_error_map_gcrf(self.ref_error_gcrf)
+                   else None)
+        ok = mekf.update_vector(t_s, b_body_nt, self.b_ref_gcrf_nt, sigma, ref_err)
         if ok:
             self.vector_updates += 1
         else:

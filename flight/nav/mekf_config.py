@@ -14,7 +14,7 @@ from typing import Any
 
 from flight.config import ConfigError, Field, in_range, load, merge, non_negative, one_of, positive, validate
 
-__all__ = ["SCHEMA", "DEFAULT_PATH", "BLOCK_NAMES", "load_config", "default_config",
+__all__ = ["SCHEMA", "DEFAULT_PATH", "BLOCK_NAMES", "CONSIDER_BLOCK_NAMES", "load_config", "default_config",
            "config_from_mapping", "check_reduction"]
 
 DEFAULT_PATH = Path(__file__).parent.parent / "data" / "mekf_default.toml"
@@ -22,11 +22,22 @@ DEFAULT_PATH = Path(__file__).parent.parent / "data" / "mekf_default.toml"
 BLOCK_NAMES = ("b_q", "b_p", "b_v", "b_a", "s_a", "gamma_a", "b_g", "s_g", "gamma_g")
 """Optional error-state blocks, in state order (after r, v, attitude)."""
 
+CONSIDER_BLOCK_NAMES = ("phi_mag", "phi_css", "db_field")
+"""Consider-only blocks of direction-built attitudes (``attitude_source = "vectors"``), in
+state order after :data:`BLOCK_NAMES`; never estimated, so their nominal value is always
+zero (no checkpoint field): ``phi_mag`` the magnetometer's and ``phi_css`` the sun sensor's
+constant sensor-to-body misalignment (rad, body; calibration residuals folded in), each in
+its own measurement's Jacobian only; ``db_field`` the field-model error (true minus model,
+nT, NED at the satellite), a first-order Gauss-Markov process of per-axis sigma
+``initial_sigma.field_model_ned_nt`` and correlation time ``filter.field_model_tau_s``
+(docs/mekf.md "Direction consider blocks")."""
+
 
 def _blocks(x):
-    bad = [b for b in x if b not in BLOCK_NAMES]
+    names = BLOCK_NAMES + CONSIDER_BLOCK_NAMES
+    bad = [b for b in x if b not in names]
     if bad:
-        return f"unknown block(s) {bad}; choose from {list(BLOCK_NAMES)}"
+        return f"unknown block(s) {bad}; choose from {list(names)}"
     if len(set(x)) != len(x):
         return "blocks listed twice"
     return None
@@ -122,6 +133,10 @@ SCHEMA: dict[str, Any] = {
                 "magnetometer direction alone against the field model "
                 "(Mekf.update_vector, noise = the measurement builder's sensor and model "
                 "sigmas: 'magnetometer')"),
+        "field_model_tau_s": Field(
+            float, 300.0, check=positive, unit="s",
+            doc="correlation time of the field-model error block db_field (first-order "
+                "Gauss-Markov; the truth's errors.field_model.correlation_time_s)"),
         "kernels": Field(str, "auto", check=one_of("auto", "compiled", "numpy"),
                          doc="hot-path backend: the compiled flight.nav._mekf_core ('compiled'; "
                              "'auto' uses it when built) or the numpy reference ('numpy')"),
@@ -150,6 +165,13 @@ SCHEMA: dict[str, Any] = {
         "s_g": _sigma("-"),
         "gyro_misalignment_rad": _sigma("rad"),
         "gyro_nonorthogonality_rad": _sigma("rad"),
+        "mag_misalignment_rad": Field(float, 0.0, check=non_negative, unit="rad",
+                                      doc="per-axis sigma of the consider block phi_mag"),
+        "sun_misalignment_rad": Field(float, 0.0, check=non_negative, unit="rad",
+                                      doc="per-axis sigma of the consider block phi_css"),
+        "field_model_ned_nt": Field(list, [0.0, 0.0, 0.0], length=3, unit="nT",
+                                    doc="stationary N, E, D sigmas of the consider block "
+                                        "db_field (the field model's error model)"),
     },
     "measurement_sigma": {
         "gps_position_m": Field(float, check=positive, unit="m"),
@@ -199,6 +221,23 @@ def check_reduction(cfg: dict[str, Any], source: str) -> dict[str, Any]:
             and "b_a" not in f["blocks"]):
         raise ConfigError(source, "process_noise.accel_bias_m_s3_per_sqrt_hz",
                           "an accelerometer bias random walk needs b_a in filter.blocks")
+    only = [b for b in f["blocks"] if b in CONSIDER_BLOCK_NAMES]
+    if only and f["attitude_source"] != "vectors":
+        raise ConfigError(source, "filter.blocks",
+                          f"{only} are the direction sensors' consider blocks: they need "
+                          "filter.attitude_source = 'vectors'")
+    estimated = [b for b in only if b not in f["consider"]]
+    if estimated:
+        raise ConfigError(source, "filter.consider",
+                          f"{estimated} must be consider states (filter.consider): a "
+                          "misalignment or field-model error is not observable from the "
+                          "attitude measurements it rotates")
+    if only and "b_q" in f["blocks"]:
+        raise ConfigError(source, "filter.blocks",
+                          f"b_q (the sensors' common misalignment) and {only} (each "
+                          "sensor's own) describe the same errors: choose one")
+    if any(x < 0.0 for x in cfg["initial_sigma"]["field_model_ned_nt"]):
+        raise ConfigError(source, "initial_sigma.field_model_ned_nt", "sigmas must be >= 0")
     stray = [b for b in f["consider"] if b not in f["blocks"]]
     if stray:
         raise ConfigError(source, "filter.consider",

@@ -254,7 +254,8 @@ def _per_axis_sq(mean, sigma: float) -> float:
     return float(m @ m) / m.size + sigma * sigma
 
 
-def direction_bias_sigmas_rad(errors: dict, field_nt: float) -> dict[str, float]:
+def direction_bias_sigmas_rad(errors: dict, field_nt: float, field_model: bool = True
+                              ) -> dict[str, float]:
     """Per-axis 1-sigma (rad) of the direction errors that stay (nearly) constant over the
     filter's memory, which the white measurement noise of TRIAD and of the eclipse
     magnetometer update does not cover: the size of the filter's consider state ``b_q``
@@ -273,6 +274,9 @@ def direction_bias_sigmas_rad(errors: dict, field_nt: float) -> dict[str, float]
       times ``scale``: correlated over ``correlation_time_s``, 300 s, so the 1 Hz updates
       do not average it) and the ring current ``Dst`` ``/ |B|``;
     * sun sensor: misalignment.
+
+    ``field_model = False`` leaves the field-model term out of the magnetometer's (for a
+    filter that carries it in its own Gauss-Markov block, ``db_field``).
 
     The attitude from the two (TRIAD, :mod:`flight.nav.triad`): the magnetometer, the more
     precise direction, fixes the two axes across the field and the sun the one about it,
@@ -296,7 +300,7 @@ def direction_bias_sigmas_rad(errors: dict, field_nt: float) -> dict[str, float]
     if d["enabled"] and any(d["sunlit_dipole_am2"]):
         m2 += _per_axis_sq(dipole_field_nt(d["sunlit_dipole_am2"], d["offset_m"]), 0.0) / b2
     f = errors["field_model"]
-    if f["enabled"]:
+    if f["enabled"] and field_model:
         m2 += float(np.mean(np.square(np.asarray(f["sigma_ned_nt"]) * f["scale"]))) / b2
     x = errors["external_field"]
     if x["enabled"]:
@@ -308,18 +312,51 @@ def direction_bias_sigmas_rad(errors: dict, field_nt: float) -> dict[str, float]
 
 
 def apply_direction_consider(scn: dict, source: str) -> None:
-    """With ``errors.consider.filter_follows``: the filter's ``initial_sigma.b_q_rad`` from
-    :func:`direction_bias_sigmas_rad` of the scenario's ``[errors]`` (b_q must be a consider
-    state of a filter whose attitudes are built from directions)."""
+    """With ``errors.consider.filter_follows``: the filter's direction consider states sized
+    from the scenario's ``[errors]`` (:func:`direction_bias_sigmas_rad`), the stated error
+    values, not tuned.
+
+    * Per-sensor blocks (``phi_mag``, ``phi_css``, ``db_field`` of
+      :data:`flight.nav.mekf_config.CONSIDER_BLOCK_NAMES`): ``initial_sigma.mag_misalignment_rad``
+      the magnetometer's constant direction errors (misalignment, calibration residuals,
+      sunlit dipole, ring current; the field-model error too unless ``db_field`` carries
+      it), ``sun_misalignment_rad`` the sun sensor's misalignment; with ``db_field``,
+      ``initial_sigma.field_model_ned_nt`` and ``filter.field_model_tau_s`` are the truth's
+      ``errors.field_model`` sigmas (times ``scale``) and correlation time, and the
+      white field-model noise of TRIAD and the eclipse update (``pipeline.mag_model_sigma_nt``)
+      becomes what the block does not carry: the auroral field's sigma (times ``scale``)
+      with ``errors.external_field`` on, else zero.
+    * Else the common block ``b_q``: ``initial_sigma.b_q_rad``, the per-axis attitude sigma.
+
+    The blocks must be consider states of a filter whose attitudes are built from directions."""
     cfg = scn["errors"]["consider"]
     if not cfg["filter_follows"]:
         return
     f = scn["mekf"]["filter"]
+    own = [b for b in ("phi_mag", "phi_css", "db_field") if b in f["blocks"]]
+    if own and f["attitude_source"] == "vectors" and all(b in f["consider"] for b in own):
+        err = scn["errors"]
+        sig = direction_bias_sigmas_rad(err, cfg["field_nt"],
+                                        field_model="db_field" not in own)
+        init = scn["mekf"]["initial_sigma"]
+        init["mag_misalignment_rad"] = sig["magnetometer"]
+        init["sun_misalignment_rad"] = sig["sun_sensor"]
+        if "db_field" in own:
+            fm = err["field_model"]
+            init["field_model_ned_nt"] = ([float(x) * fm["scale"] for x in fm["sigma_ned_nt"]]
+                                          if fm["enabled"] else [0.0, 0.0, 0.0])
+            f["field_model_tau_s"] = float(fm["correlation_time_s"])
+            ex = err["external_field"]
+            scn["pipeline"]["mag_model_sigma_nt"] = (
+                STORM_LEVELS[ex["level"]]["auroral_sigma_nt"] * ex["scale"]
+                if ex["enabled"] else 0.0)
+        return
     if "b_q" not in f["consider"] or f["attitude_source"] != "vectors":
         raise ConfigError(source, "errors.consider.filter_follows",
-                          "sizes the consider state b_q of a filter on direction-built "
+                          "sizes the consider states of a filter on direction-built "
                           "attitudes: needs mekf.filter.attitude_source = 'vectors' and b_q "
-                          "in mekf.filter.blocks and mekf.filter.consider")
+                          "or phi_mag / phi_css / db_field in mekf.filter.blocks and "
+                          "mekf.filter.consider")
     scn["mekf"]["initial_sigma"]["b_q_rad"] = direction_bias_sigmas_rad(
         scn["errors"], cfg["field_nt"])["attitude"]
 

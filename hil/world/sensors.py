@@ -101,6 +101,13 @@ class Measurements:
     mag_body_nt: np.ndarray | None = None  # (Q, 3)
     mag_ref_gcrf_nt: np.ndarray | None = None  # (Q, 3)
     mag_sigma_rad: np.ndarray | None = None  # (Q,)
+    # pipeline mode: the TRIAD attitude's sensitivity to the magnetometer's and the sun
+    # sensor's misalignment and to the field-model error (AttitudeMeasurement.sensitivity;
+    # NaN where the builder gave none), and the reference direction's change per nT of
+    # field-model error (AttitudeMeasurement.field_error_map_gcrf; NaN likewise), for the
+    # filter's direction consider blocks (flight.nav.mekf_config.CONSIDER_BLOCK_NAMES)
+    q_sens: np.ndarray | None = None  # (Q, 3, 9)
+    mag_ref_error: np.ndarray | None = None  # (Q, 3, 3), GCRF per nT NED
 
 
 def run_seed_sequence(seed: int, run_index: int) -> np.random.SeedSequence:
@@ -227,6 +234,8 @@ def _pipeline(scn, truth, qk, rot, err, rng, env, src=None):
     cur_noise = rng.standard_normal((m, 6)) * p["css_current_noise_a"]
     mag_ref = np.zeros((m, 3))
     mag_sig = np.full(m, np.nan)
+    sens = np.full((m, 3, 9), np.nan)
+    ref_err = np.full((m, 3, 3), np.nan)
     css_rot = np.eye(3) if src is None else src.css_rotation()
     i0 = p["css_full_sun_current_a"]
     for i, k in enumerate(qk):
@@ -243,4 +252,7 @@ def _pipeline(scn, truth, qk, rot, err, rng, env, src=None):
                                    float(year[i]), float(truth.t_s[k]), q_ned, q_out[i], cov[i],
                                    currents))
         mag_sig[i] = meas.field_direction_gcrf(mag_ref[i])
-    return q_out, cov, status, (b_body, mag_ref, mag_sig)
+        if status[i] == 0 and meas.sensitivity_valid:
+            sens[i] = meas.sensitivity
+        meas.field_error_map_gcrf(ref_err[i])
+    return q_out, cov, status, (b_body, mag_ref, mag_sig, sens, ref_err)

@@ -137,6 +137,10 @@ def simulate(scn: dict, run_index: int, seed: int | None = None, ctx: Context | 
     if meas.mag_body_nt is not None:
         mag, mref = meas.mag_body_nt.tolist(), meas.mag_ref_gcrf_nt.tolist()
         msig = meas.mag_sigma_rad.tolist()
+    # the direction consider blocks' Jacobians (flight.nav.mekf_config.CONSIDER_BLOCK_NAMES)
+    qsens = mref_err = None
+    if f._dir_blocks and meas.q_sens is not None:
+        qsens, mref_err = meas.q_sens, meas.mag_ref_error
 
     def record(j):
         r_hat[j] = f.position_eci_m
@@ -163,10 +167,12 @@ def simulate(scn: dict, run_index: int, seed: int | None = None, ctx: Context | 
             act = sched.action(qst[i])
             if act == Action.QUATERNION:
                 if not f.update_quaternion(tk, zq[i], "inertial",
-                                           None if qcov is None else qcov[i]):
+                                           None if qcov is None else qcov[i],
+                                           sens=None if qsens is None else qsens[i]):
                     q_rejected.append(tk)
             elif act == Action.MAGNETOMETER and msig[i] > 0.0:
-                if f.update_vector(tk, mag[i], mref[i], msig[i]):
+                if f.update_vector(tk, mag[i], mref[i], msig[i],
+                                   None if mref_err is None else mref_err[i]):
                     sched.vector_updates += 1
                 else:
                     sched.vector_rejected += 1

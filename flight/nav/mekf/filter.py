@@ -18,7 +18,8 @@ import numpy as np
 from flight.math import frames, quat
 from flight.nav import mekf_kernels as kern
 from flight.core.chi2 import gate_threshold
-from flight.nav.mekf_config import BLOCK_NAMES, config_from_mapping, default_config, load_config
+from flight.nav.mekf_config import (BLOCK_NAMES, CONSIDER_BLOCK_NAMES, config_from_mapping,
+                                    default_config, load_config)
 from flight.math.timesys import Epoch
 from flight.nav.mekf.propagation import Propagation
 from flight.nav.mekf.fusion import Fusion
@@ -96,7 +97,8 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self.kernels = self._be.NAME
 
         # ---- layout
-        self.blocks = ("r", "v", "att") + tuple(b for b in BLOCK_NAMES if b in fcfg["blocks"])
+        self.blocks = (("r", "v", "att") + tuple(b for b in BLOCK_NAMES if b in fcfg["blocks"])
+                       + tuple(b for b in CONSIDER_BLOCK_NAMES if b in fcfg["blocks"]))
         self.index: dict[str, slice] = {}
         k = 0
         for b in self.blocks:
@@ -158,6 +160,25 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self._ba_diag = (tuple(i * (n + 1) for i in range(self.index["b_a"].start,
                                                           self.index["b_a"].stop))
                          if "b_a" in self.index else ())
+        # the direction sensors' consider blocks (vectors mode, mekf_config.CONSIDER_BLOCK_NAMES):
+        # each sensor's misalignment in its own measurement's Jacobian, the field-model
+        # error a Gauss-Markov process whose cross-covariances decay by exp(-dt/tau)
+        # (_decay_field_model); its own block stays at the stationary variance
+        self._dir_blocks = tuple(b for b in CONSIDER_BLOCK_NAMES if b in self.index)
+        self.field_tau_s = fcfg["field_model_tau_s"]
+        self._field_t = 0.0  # filter time the db_field cross-covariances are decayed to
+        if "db_field" in self.index:
+            f = self.index["db_field"]
+            self._p_field_rows = self.P[f, :]
+            self._p_field_cols = self.P[:, f]
+            self._p_field_rows_t = self._p_field_rows.T
+            self._p_field_block = self.P[f, f]
+            self._field_block0 = np.diag(self.P0_diag[f])
+        else:
+            self._p_field_rows = None
+        self._h2x3 = np.zeros((2, 3))
+        self._a33 = np.zeros((3, 3))
+        self._am33 = np.zeros((3, 3))
         ms = cfg["measurement_sigma"]
         self.r_pos_var = ms["gps_position_m"] ** 2
         self.r_vel_var = ms["gps_velocity_m_s"] ** 2
@@ -416,6 +437,15 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self._h1_vec_bq = ((self._h[1][:, self.index["b_q"]], self._h[1][:, self.index["att"]])
                            if "b_q" in self.index and fcfg["attitude_source"] == "vectors"
                            else None)
+        # the consider blocks' columns (update_quaternion's sens, update_vector): views held
+        # once; sens is copied into _sens_buf (shape-checked there)
+        self._sens_buf = np.zeros((3, 9))
+        hq, h1 = self._h_kind[Meas.QUATERNION], self._h[1]
+        self._hq_consider = tuple((hq[:, self.index[b]], self._sens_buf[:, 3 * j:3 * j + 3])
+                                  for j, b in enumerate(CONSIDER_BLOCK_NAMES) if b in self.index)
+        self._h1_mag = ((h1[:, self.index["phi_mag"]], h1[:, self.index["att"]])
+                        if "phi_mag" in self.index else None)
+        self._h1_field = h1[:, self.index["db_field"]] if "db_field" in self.index else None
         self._step_flags = (_WS_COV | (_WS_ACC if self.accumulate else 0)
                             | (_WS_RATE if self.rate_tau_s > 0.0 else 0))
         self._ws_flags = (_WF_APPLY | (_WF_JACOBIAN if self.reset_jacobian else 0)
@@ -431,6 +461,8 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
             "gamma_a": [s["accel_misalignment_rad"]] * 3 + [s["accel_nonorthogonality_rad"]] * 3,
             "b_g": [s["b_g_rad_s"]] * 3, "s_g": [s["s_g"]] * 3,
             "gamma_g": [s["gyro_misalignment_rad"]] * 3 + [s["gyro_nonorthogonality_rad"]] * 3,
+            "phi_mag": [s["mag_misalignment_rad"]] * 3, "phi_css": [s["sun_misalignment_rad"]] * 3,
+            "db_field": list(s["field_model_ned_nt"]),
         }
         d = np.zeros(self.n)
         for b in self.blocks:
@@ -478,6 +510,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         self._phi_acc[:, :9] = np.eye(9)
         self._q_acc.fill(0.0)
         self._acc_pending = False
+        self._field_t = self.t_s
 
     # ------------------------------------------------------------------ state transfer
 
@@ -498,6 +531,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
         :meth:`restore_state` of a filter built with the same configuration.
         """
         self._flush()
+        self._decay_field_model()
         out: dict[str, Any] = {k: np.array(getattr(self, k)) for k in self._STATE_ARRAYS}
         out.update({k: float(getattr(self, k)) for k in self._STATE_SCALARS})
         out.update(t_s=float(self.t_s), status=int(self.status),
@@ -520,6 +554,7 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
                 raise ValueError(f"restore_state: '{k}' has shape {src.shape}, expected {dst.shape}")
             dst[...] = src
         self.t_s = float(st["t_s"])
+        self._field_t = self.t_s  # state() decayed the field-model cross-covariances to t_s
         self._st = int(MekfStatus(int(st["status"])))
         self._have_prev = bool(st["have_prev"])
         # a restart in progress collects its three measurements again: the values taken
@@ -588,8 +623,10 @@ class Mekf(Propagation, Fusion, GpsModels, QuaternionModel, VectorModel, Attitud
 
     @property
     def covariance(self) -> np.ndarray:
-        """Error-state covariance (n x n), read-only view (flushed first)."""
+        """Error-state covariance (n x n), read-only view (flushed first, and the field-model
+        block's cross-covariances decayed to the filter time)."""
         self._flush()
+        self._decay_field_model()
         return self._ro["P"]
 
     def sensor_error(self, name: str) -> np.ndarray:

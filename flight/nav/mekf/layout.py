@@ -32,7 +32,8 @@ OMEGA_EARTH_RAD_S = 7.292115e-5
 """WGS-84 nominal mean angular velocity of the Earth (NIMA TR8350.2, 3rd ed.)."""
 
 BLOCK_SIZES = {"r": 3, "v": 3, "att": 3, "b_q": 3, "b_p": 3, "b_v": 3, "b_a": 3, "s_a": 3,
-               "gamma_a": 6, "b_g": 3, "s_g": 3, "gamma_g": 6}
+               "gamma_a": 6, "b_g": 3, "s_g": 3, "gamma_g": 6,
+               "phi_mag": 3, "phi_css": 3, "db_field": 3}
 
 _GRAVITY_CONSTANTS = np.array((gravity.GM_EARTH_M3_S2, gravity.A_EARTH_M,
                                gravity.GRAVITY_MIN_RADIUS_M) + gravity.J_N)

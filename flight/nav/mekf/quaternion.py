@@ -17,8 +17,19 @@ class QuaternionModel:
 
     # ---- derived quaternion
 
+    def _quaternion_consider_columns(self, sens) -> None:
+        """The consider columns of the quaternion Jacobian (model: :meth:`update_quaternion`)."""
+        if sens is None:
+            for h, _ in self._hq_consider:
+                h.fill(0.0)
+            return
+        np.copyto(self._sens_buf, sens)  # a (3, 9) array, or ValueError
+        for h, src in self._hq_consider:
+            np.copyto(h, src)
+        self._decay_field_model()
+
     def update_quaternion(self, t_s: float, q_meas, frame: str = "inertial",
-                          cov_rad2=None, r_ecef_m=None) -> bool:
+                          cov_rad2=None, r_ecef_m=None, sens=None) -> bool:
         """Fuse a derived attitude quaternion (paper eq. 2).
 
         ``q_meas`` is the body attitude relative to ``frame``: ``"inertial"``
@@ -39,8 +50,17 @@ class QuaternionModel:
         Without a ``b_q`` block this reduces to ``y = log(q_meas (x) q^-1)``,
         ``H_dalpha = I``. ``cov_rad2``: 3x3 measurement covariance (e.g. from
         TRIAD), default ``quaternion_rad^2 I`` from config.
+
+        ``sens`` (3x9, with the consider blocks of
+        :data:`flight.nav.mekf_config.CONSIDER_BLOCK_NAMES`): the measured attitude's
+        sensitivity to ``phi_mag``, ``phi_css`` and ``db_field``, columns 0-2, 3-6, 6-9
+        (:attr:`flight.nav.attitude_measurement.AttitudeMeasurement.sensitivity`, the
+        linearised two-vector Wahba solution), copied into H; None: zero columns (an
+        attitude that does not come from those sensors).
         """
-        if self._whole:  # the nominal update in one compiled call (else None)
+        if self._dir_blocks:
+            self._quaternion_consider_columns(sens)
+        elif self._whole:  # the nominal update in one compiled call (else None)
             a = self._ws.quaternion(self, t_s, q_meas, frame, cov_rad2)
             if a is not None:
                 return a
@@ -53,6 +73,8 @@ class QuaternionModel:
             if type(cov_rad2) is np.ndarray:  # floats once: 18 numpy element reads cost ~4 us
                 cov_rad2 = cov_rad2.tolist()
             finite = finite and _spd3(cov_rad2)
+        if sens is not None and self._dir_blocks:
+            finite = finite and math.isfinite(float(sens.sum()))
         if (finite and frame == "inertial" and self._fast  # _precheck passes: in one call
                 and not self._st & (_NOT_INIT | _REINIT) and math.isfinite(t_s)
                 and self.t_s - self.max_latency_s <= t_s <= self.t_s + 1.5 * self.dt_nominal_s):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 
+from flight.math import quat
 from flight.nav.mekf.layout import Meas, Reject
 from flight.nav.mekf.checks import _float, _floats3
 
@@ -17,7 +18,8 @@ class VectorModel:
 
     # ---- direct vector measurement
 
-    def update_vector(self, t_s: float, u_body, u_ref_eci, sigma_rad: float) -> bool:
+    def update_vector(self, t_s: float, u_body, u_ref_eci, sigma_rad: float,
+                      ref_error_eci=None) -> bool:
         """Fuse a body-frame direction against an inertial reference (e.g. magnetometer).
 
         Model: ``u_body = A(q_true) u_ref + n``, ``n`` isotropic with
@@ -31,6 +33,16 @@ class VectorModel:
         misalignment: the measured direction is ``A(q(b_q)) A_true u``, so ``H_b_q = H_dalpha``,
         the same rotation the TRIAD quaternion carries (:meth:`update_quaternion`, ``H_b_q = I``
         at ``b_q = 0``).
+
+        With the consider blocks of :data:`flight.nav.mekf_config.CONSIDER_BLOCK_NAMES` (the
+        direction is the magnetometer's): ``H_phi_mag = H_dalpha`` (the magnetometer's own
+        misalignment, as b_q above), ``H_phi_css = 0``, and, given ``ref_error_eci`` (3x3,
+        the reference direction's change per nT of field-model error in NED,
+        ``C_ned->eci / |B_model|``, :meth:`flight.nav.attitude_measurement.AttitudeMeasurement.field_error_map_gcrf`),
+        ``H_db_field = E A(q) ref_error_eci``: the true field is the model plus
+        ``db_field``, so the measured direction is ``A (u_ref + du_ref)`` and the component of
+        ``du_ref`` along ``u_ref`` drops out of ``E A`` (``E A u_ref = E h = 0``); without it
+        the column is zero.
         """
         if type(t_s) is not float:
             t_s = _float(t_s)
@@ -50,9 +62,47 @@ class VectorModel:
         u0, u1, u2 = self._be.vector_model(self, b0, b1, b2, r0, r1, r2, nb, nr, sigma_rad)
         if self._h1_vec_bq is not None:  # the sensors' common misalignment b_q (consider)
             np.copyto(*self._h1_vec_bq)
+        if self._dir_blocks:
+            self._vector_consider_columns(ref_error_eci)
         if not self._vector_in_front(u0, u1, u2):
             return False
         return self._fuse(Meas.VECTOR, 2, t_s)
+
+    def _vector_consider_columns(self, ref_error_eci) -> None:
+        """The consider columns of the 2-row Jacobian (``vector_model`` zeroed the row)."""
+        if self._h1_mag is not None:
+            np.copyto(*self._h1_mag)
+        if self._h1_field is not None and ref_error_eci is not None:
+            self._decay_field_model()
+            quat.to_dcm(self.q, out=self._a33)
+            np.matmul(self._a33, ref_error_eci, out=self._am33)
+            np.matmul(self._proj, self._am33, out=self._h2x3)
+            np.copyto(self._h1_field, self._h2x3)
+
+    def _decay_field_model(self) -> None:
+        """Bring the field-model block's cross-covariances from ``_field_t`` to the filter
+        time: ``P_xf <- exp(-dt/tau) P_xf``, ``P_ff`` kept at its stationary value.
+
+        Exact, not an approximation of the per-step Gauss-Markov propagation
+        ``f_k+1 = a f_k + w`` (Gelb 1974, table 3.4-1): nothing in the dynamics depends on
+        ``f`` (it enters the measurements only), so the transition of the other states and
+        every update act on ``P_xf`` linearly and commute with the scalar factor, which
+        can therefore be applied at once before the first update that reads it; and
+        ``P_ff = a^2 P_ff + (1 - a^2) sigma^2`` stays ``sigma^2`` (a consider block: no
+        update changes it).
+        """
+        if self._p_field_rows is None:
+            return
+        dt = self.t_s - self._field_t
+        self._field_t = self.t_s
+        if not dt > 0.0:
+            return
+        if self._acc_pending:
+            self._flush()
+        a = math.exp(-dt / self.field_tau_s)
+        self._p_field_rows *= a  # contiguous rows; the columns by symmetry (a strided
+        np.copyto(self._p_field_cols, self._p_field_rows_t)  # in-place product buffers)
+        np.copyto(self._p_field_block, self._field_block0)
 
     def _vector_in_front(self, u0: float, u1: float, u2: float) -> bool:
         """False (rejected GATE) when the measured unit vector is 90 deg or more from its
