@@ -305,3 +305,105 @@ def test_scalar_filter_refuses_the_direction_consider_blocks():
     with pytest.raises(ValueError) as ei:
         smekf.ScalarMekf(cfg)
     assert "filter.blocks" in str(ei.value)
+
+
+# ------------------------------------------------------------- Monte Carlo consistency
+
+def _mc_filter(blocks, sig_m, sig_s, sig_f, tau, sig_q=0.0):
+    cons = list(blocks)
+    return Mekf({"filter": {"blocks": cons, "consider": cons, "attitude_source": "vectors",
+                            "field_model_tau_s": tau, "imu_rate_hz": 2.0, "gravity_degree": 0,
+                            "attitude_covariance_reset": "identity"},
+                 "initial_sigma": {"attitude_rad": 0.05, "mag_misalignment_rad": sig_m,
+                                   "sun_misalignment_rad": sig_s, "b_q_rad": sig_q,
+                                   "field_model_ned_nt": [sig_f] * 3, "position_m": 1.0,
+                                   "velocity_m_s": 0.01},
+                 "process_noise": {"gyro_rad_s_per_sqrt_hz": 1e-6, "accel_m_s2_per_sqrt_hz": 0.0},
+                 "gate": {"vector_sigma": 100.0, "quaternion_sigma": 100.0},
+                 "epoch": {"utc": "2025-06-01T00:00:00Z"}})
+
+
+def _monte_carlo(kind, make_filter, runs=80, seconds=90, sig_m=0.01, sig_s=0.03, sig_f=0.0,
+                 tau=30.0, white_field_nt=0.0, seed=11):
+    """Normalised squared attitude error per body axis, averaged over the runs at the end:
+    a static body sees the field along body z and the Sun 70 deg from it; each run draws the
+    two misalignments and a Gauss-Markov field-model error (GCRF = NED here), measures at
+    1 Hz (``kind``: "triad", the TRIAD quaternion with its sensitivity, or "vector", the
+    magnetometer direction alone) with white noise, and the filter's attitude error is
+    compared with its own covariance. A consistent filter gives chi2(runs)/runs per axis."""
+    from hil.world.error_sources import gauss_markov
+
+    rng = np.random.default_rng(seed)
+    b_mag = 4.0e4
+    b_eci = np.array([0.0, 0.0, b_mag])  # q_true = identity: body = GCRF
+    s_eci = np.array([math.sin(math.radians(70.0)), 0.0, math.cos(math.radians(70.0))])
+    sig_white_nt, sig_sun = 100.0, 0.003
+    sm = math.hypot(sig_white_nt, white_field_nt) / b_mag
+    solver = TriadSolver(math.radians(5.0), math.inf, True)
+    am = AttitudeMeasurement(None, "gravity")
+    q_true = np.array([0.0, 0.0, 0.0, 1.0])
+    ref_err = np.eye(3) / b_mag
+    z = np.zeros((runs, 3))
+    for r in range(runs):
+        f = make_filter()
+        e0 = rng.standard_normal(3) * 0.05
+        f.initialize(0.0, R0, V0, quat.multiply(quat.from_rotvec(-e0), q_true))
+        a_m = _frame_rotation(rng.standard_normal(3) * sig_m)
+        a_s = _frame_rotation(rng.standard_normal(3) * sig_s)
+        field = (gauss_markov(rng, seconds, 3, 1.0, sig_f, tau) if sig_f > 0.0
+                 else np.zeros((seconds, 3)))
+        t = 0.0
+        for k in range(seconds):
+            for _ in range(2):
+                t += 0.5
+                f.propagate(t, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            b_body = a_m @ (b_eci + field[k]) + rng.standard_normal(3) * sig_white_nt
+            if kind == "vector":
+                f.update_vector(t, b_body, b_eci, sm, ref_err)
+                continue
+            s_body = a_s @ _frame_rotation(rng.standard_normal(3) * sig_sun) @ s_eci
+            qm, p = _triad(solver, b_body, s_body, b_eci, s_eci, sm, sig_sun)
+            am._v_body[:] = s_body
+            am.sigma_second_rad = sig_sun
+            am._sensitivity(b_body, float(np.linalg.norm(b_body)), sm, b_mag, qm, p)
+            f.update_quaternion(t, qm, "inertial", p, sens=am.sensitivity)
+        e = quat.to_rotvec(quat.multiply(q_true, quat.conjugate(f.q_body_eci)))
+        z[r] = e * e / np.diag(f.covariance[6:9, 6:9])
+    return z.mean(axis=0)
+
+
+def _chi2_interval(runs, p=0.999):
+    from scipy.stats import chi2
+
+    return tuple(float(x) for x in chi2.ppf([(1 - p) / 2, (1 + p) / 2], runs) / runs)
+
+
+def test_per_sensor_misalignment_blocks_make_the_triad_attitude_consistent_per_axis():
+    """Monte Carlo: with each sensor's misalignment in its own block, the TRIAD-updated
+    attitude is consistent on every axis; one common block of the attitude-average sigma
+    (the former b_q) is overconfident about the field axis (the sun sensor's misalignment
+    fixes it) and conservative across it; no block at all is overconfident everywhere."""
+    sm, ss = 0.01, 0.03
+    lo, hi = _chi2_interval(80)
+    own = _monte_carlo("triad", lambda: _mc_filter(("phi_mag", "phi_css"), sm, ss, 0.0, 30.0))
+    assert np.all((own > lo) & (own < hi)), own
+    sq = math.sqrt((2 * sm * sm + ss * ss) / 3.0)
+    common = _monte_carlo("triad", lambda: _mc_filter(("b_q",), sm, ss, 0.0, 30.0, sig_q=sq))
+    assert common[2] > hi and max(common[0], common[1]) < 1.0, common
+    none = _monte_carlo("triad", lambda: _mc_filter(("phi_mag",), 0.0, ss, 0.0, 30.0))
+    assert np.all(none > hi), none
+
+
+def test_gauss_markov_field_block_makes_the_eclipse_update_consistent():
+    """Monte Carlo: a correlated field-model error (tau 30 s) seen by 90 magnetometer-only
+    updates. Treated as white noise of its own sigma (the former eclipse model) the two axes
+    across the field become overconfident (90 updates average it as if independent); carried
+    in db_field they are consistent, and the claimed sigma is larger."""
+    sig_f, tau = 1000.0, 30.0
+    lo, hi = _chi2_interval(80)
+    gm = _monte_carlo("vector", lambda: _mc_filter(("phi_mag", "db_field"), 0.01, 0.0, sig_f, tau),
+                      sig_f=sig_f, tau=tau)
+    assert np.all((gm[:2] > lo) & (gm[:2] < hi)), gm
+    white = _monte_carlo("vector", lambda: _mc_filter(("phi_mag",), 0.01, 0.0, 0.0, tau),
+                         sig_f=sig_f, tau=tau, white_field_nt=sig_f)
+    assert np.all(white[:2] > hi), white
