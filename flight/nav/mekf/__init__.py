@@ -10,6 +10,7 @@ the attitude error are always present, the other blocks are a config choice
 and, when absent, are held at their nominal value, zero)::
 
     dr(3) dv(3) dalpha(3) | b_q(3) b_p(3) b_v(3) b_a(3) s_a(3) gamma_a(6) b_g(3) s_g(3) gamma_g(6)
+                          | phi_mag(3) phi_css(3) db_field(3)
 
 * ``r``, ``v``: IMU position and velocity, GCRF (m, m/s).
 * ``q``: ``q_body_eci`` in the JPL convention of :mod:`flight.math.quat`; the
@@ -18,6 +19,11 @@ and, when absent, are held at their nominal value, zero)::
 * ``b_q`` (rad, body): derived-quaternion bias; ``b_p`` (m, ECEF), ``b_v``
   (m/s, ECEF): GPS biases; ``b_a, s_a, gamma_a`` and ``b_g, s_g, gamma_g``:
   IMU errors as defined in :mod:`flight.nav.imu_model`. All random constants.
+* ``phi_mag``, ``phi_css`` (rad, body), ``db_field`` (nT, NED):
+  :data:`flight.nav.mekf_config.CONSIDER_BLOCK_NAMES`, consider-only blocks of
+  direction-built attitudes: each sensor's misalignment and the field-model error, a
+  Gauss-Markov process whose cross-covariances decay before the updates that read them
+  (:meth:`Mekf._decay_field_model`, docs/mekf.md "Direction consider blocks").
 
 Design notes (why the code looks like this):
 
