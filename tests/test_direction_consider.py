@@ -233,51 +233,13 @@ _ORBIT_LAYOUT = ["b_p", "b_v", "b_a", "s_a", "gamma_a", "b_g", "s_g", "gamma_g",
                  "phi_mag", "phi_css", "db_field"]
 
 
-def _fly_pair(a, b, seed, steps=1200):
-    """The same sequence, with the consider blocks' sensitivities, through two filters."""
-    from tests.mekf_truth import Truth, run
-
+def _consider_args(seed):
+    """Sensitivities for tests/test_mekf_core._fly_both: misalignment columns of order 1,
+    field columns of order 1 / |B|."""
     rng = np.random.default_rng(seed)
-    truth = Truth(a, rng)
-    run(a, truth, duration_s=0.2, imu_hz=100.0)
-    a.restore_state(a.state())
-    b.restore_state(a.state())
-    b.eo = copy.deepcopy(a.eo)
-    for m in (a, b):
-        m._earth_t, m._earth_slow = math.nan, -1
-        m._update_earth(m.t_s)
-    b.counters.update(a.counters)
-    for kind in Meas:
-        sa, sb = a.innovation(kind), b.innovation(kind)
-        sb.accepted, sb.rejected = sa.accepted, sa.rejected
-    u_ref = np.array([0.3, -0.5, 0.81])
-    u_ref /= np.linalg.norm(u_ref)
-    cov = np.diag([4e-4, 6e-4, 5e-4])
     sens = 0.3 * rng.standard_normal((3, 9))
     sens[:, 6:] *= 1e-4
-    ref_err = _random_dcm(rng) / 4.0e4
-    t = a.t_s
-    for k in range(1, steps + 1):
-        dt = 0.05 if k == 500 else 0.01
-        t += dt
-        w, f = truth.imu(dt)
-        zp, zv = truth.gps(t - dt)
-        truth.advance(t)
-        qm = truth.quaternion(t)
-        u_b = quat.rotate(truth.q(t), u_ref) + rng.normal(0, 0.01, 3)
-        if k == 900:
-            for m in (a, b):
-                m.request_reinit()
-        for m in (a, b):
-            m.propagate(t, w, f)
-            if k % 10 == 0:
-                m.update_gps_position(t - dt, zp)
-                m.update_gps_velocity(t - dt, zv)
-            if k % 5 == 0:
-                m.update_quaternion(t, qm, "inertial", cov, sens=sens if k % 15 else None)
-            if k % 7 == 0:
-                m.update_vector(t, u_b, u_ref, 0.02, ref_err if k % 21 else None)
-    return a, b
+    return sens, _random_dcm(rng) / 4.0e4
 
 
 @pytest.mark.parametrize("mode", ["per_sample", "accumulated"])
@@ -294,7 +256,10 @@ def test_both_backends_and_the_one_call_path_fly_the_consider_blocks_alike(mode)
     def make(**f):
         return Mekf({**cfg, "filter": {**cfg["filter"], **f}})
 
-    a, b = _fly_pair(make(kernels="compiled"), make(kernels="numpy"), seed=4)
+    from tests.test_mekf_core import _fly_both
+
+    a, b = _fly_both((make(kernels="compiled"), make(kernels="numpy")), seed=4, steps=1200,
+                     consider=_consider_args(1))
     pa, pb = np.array(a.covariance), np.array(b.covariance)
     assert np.abs(pa - pb).max() <= 1e-9 * np.abs(pa).max()
     assert np.allclose(a.q_body_eci, b.q_body_eci, rtol=0, atol=1e-11)
@@ -306,7 +271,8 @@ def test_both_backends_and_the_one_call_path_fly_the_consider_blocks_alike(mode)
     assert np.abs(pa[6:9, f]).max() > 0.0  # the field block is correlated with the attitude
     fast, slow = make(kernels="compiled"), make(kernels="compiled")
     slow._fast = slow._fast_step = slow._whole = False
-    a, b = _fly_pair(fast, slow, seed=5)
+    a, b = _fly_both((fast, slow), seed=5, steps=1200, restore_both=True,
+                     consider=_consider_args(2))
     assert np.array_equal(np.array(a.covariance), np.array(b.covariance))
     assert np.array_equal(a.q_body_eci, b.q_body_eci)
 

@@ -223,11 +223,14 @@ def _pair(**filt):
             Mekf({**cfg, "filter": {**cfg["filter"], "kernels": "numpy"}}))
 
 
-def _fly_both(pair, seed, steps=1500, restore_both=False):
+def _fly_both(pair, seed, steps=1500, restore_both=False, consider=None):
     """The same measurement sequence through both filters; every update kind, a gap, a restart.
 
     ``restore_both``: restart ``a`` from its own state too, so that both rebuild the
     step-length and gravity-gradient parts of Phi at the same point (bit-identical runs).
+    ``consider``: ``(sens, ref_err)`` for the direction consider blocks (tests/
+    test_direction_consider.py): the inertial quaternion updates take ``sens`` (every third
+    one none) and the vector updates ``ref_err`` (likewise).
     """
     a, b = pair
     rng = np.random.default_rng(seed)
@@ -264,10 +267,14 @@ def _fly_both(pair, seed, steps=1500, restore_both=False):
             if k % 10 == 0:
                 m.update_gps_position(t_fix, zp)
                 m.update_gps_velocity(t_fix, zv, horizontal_only=(k % 20 == 0))
-            if k % 5 == 0:
+            if k % 5 == 0 and consider is not None:
+                m.update_quaternion(t, qm, "inertial", cov,
+                                    sens=consider[0] if k % 15 else None)
+            elif k % 5 == 0:
                 m.update_quaternion(t, qm, "inertial", cov if k % 15 == 0 else None)
             if k % 7 == 0:
-                m.update_vector(t, u_b, u_ref, 0.02)
+                m.update_vector(t, u_b, u_ref, 0.02,
+                                None if consider is None or k % 21 == 0 else consider[1])
             if k % 50 == 0:
                 m.update_quaternion(t, quat.normalize([0.1, 0.0, 0.2, 0.97]), "ned")  # gated out
     return a, b
