@@ -92,7 +92,7 @@ PARAM_SCALARS = ("dt_nominal_s", "max_gap_s", "max_latency_s", "q_accel", "q_gyr
 FILTER_SCALARS = ("t_s", "_st", "_have_prev", "_rate_k", "_rate_n", "_rate_change_t",
                   "_rate_quiet", "_inv_check_t", "_pd_check_t", "_ggrad_t", "_sane_t", "_earth_t",
                   "_nrw_t", "_phi_h", "_acc_pending", "_imu_dirty", "_fast", "_last_m",
-                  "_earth_slow", "_jd_tt0", "_jd_ut10")
+                  "_earth_slow", "_jd_tt0", "_jd_ut10", "_field_t")
 """Scalars of :class:`flight.nav.mekf.Mekf` that steer it between frames, under the scalar
 seal (:class:`ScalarSeal`): the filter time (every gate and the IMU time check compare
 with it), its epoch (the TT and UT1 Julian dates of t_s = 0: the Earth orientation), the
