@@ -19,9 +19,11 @@ def measure(fn, cycles=1000, attempts=3):
 
     tracemalloc counts every thread of the process, so a background thread left
     by an earlier test (an idle checkpoint writer finishing a late write, a
-    ground-station receiver) can add a few hundred bytes to one window. The net
-    figure counts only the blocks whose allocation traceback passes through this
-    module's call of ``fn`` (another thread's stack never does); the peak cannot be
+    ground-station receiver) can add a few hundred bytes to one window. The
+    windows are measured with one frame per block (fast); a net above
+    :data:`SUSPECT_NET_B` is measured again counting only the blocks whose
+    allocation traceback passes through this module's call of ``fn`` (another
+    thread's stack never does), and that figure is the net. The peak cannot be
     split by thread, so it is the smallest over the windows (a real per-cycle
     allocation shows in every window).
     """
@@ -30,7 +32,14 @@ def measure(fn, cycles=1000, attempts=3):
         net, peak = _measure_once(fn, cycles)
         best_net = net if best_net is None else min(best_net, net)
         best_peak = peak if best_peak is None else min(best_peak, peak)
+    if best_net > SUSPECT_NET_B:
+        best_net = _measure_this_thread(fn, cycles)
     return best_net, best_peak
+
+
+SUSPECT_NET_B = 64
+"""Net bytes above which a window is measured again by thread (the tightest bound any
+test asserts; below it the fast figure stands)."""
 
 
 def _measure_once(fn, cycles):
@@ -39,24 +48,42 @@ def _measure_once(fn, cycles):
     gc.collect()
     gc.disable()
     try:
-        tracemalloc.start(_FRAMES)
+        tracemalloc.start()
         tracemalloc.reset_peak()
         c0, _ = tracemalloc.get_traced_memory()
         half = max(cycles // 2, 1)
         for _ in range(half):
             fn()
-        p1 = tracemalloc.get_traced_memory()[1] - c0
-        s_mid = tracemalloc.take_snapshot()
-        tracemalloc.reset_peak()  # the snapshot's own memory is not the function's peak
-        c_mid = tracemalloc.get_traced_memory()[0]
+        c_mid, _ = tracemalloc.get_traced_memory()
         for _ in range(half):
             fn()
-        p2 = tracemalloc.get_traced_memory()[1] - c_mid
+        c1, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    finally:
+        gc.enable()
+    return c1 - c_mid, peak - c0
+
+
+def _measure_this_thread(fn, cycles):
+    """Net bytes of the second half of ``cycles`` calls, counting only the blocks
+    allocated below this module's call of ``fn`` (deep tracebacks: ~10x slower)."""
+    for _ in range(3):
+        fn()
+    gc.collect()
+    gc.disable()
+    try:
+        tracemalloc.start(_FRAMES)
+        half = max(cycles // 2, 1)
+        for _ in range(half):
+            fn()
+        s_mid = tracemalloc.take_snapshot()
+        for _ in range(half):
+            fn()
         s1 = tracemalloc.take_snapshot()
         tracemalloc.stop()
     finally:
         gc.enable()
-    return _this_thread_bytes(s1) - _this_thread_bytes(s_mid), max(p1, p2)
+    return _this_thread_bytes(s1) - _this_thread_bytes(s_mid)
 
 
 _FRAMES = 64
